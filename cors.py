@@ -1,0 +1,209 @@
+"""Cooperative Reward Shaping (CoRS, paper §IV): the shaping terms.
+
+Every term is computed from the state *before* the step and the joint action
+that is about to be taken; `shape` mixes it into the agent's own reward,
+Eq. (1): r~_i = (1 - alpha) r_i + alpha I_i. A term is nan for an agent with
+no neighbour, and `shape` leaves that agent's reward as it is.
+
+    average_term        Eq. (2): mean of the others' *actual* rewards (unstable)
+    exact_term          Eq. (3): max over the others' joint actions (brute force)
+    max_neighbour_term  Eq. (5): mean over neighbours j of max_aj r_j(a_i, a_j)
+
+In the pairwise terms r_j is the step reward of Table I without the team
+finish bonus, when only agents i and j act from the current positions: the
+other agents are left out, the obstacles stay (design.md §2).
+"""
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+
+from env import ACTIONS, GridEnv, _as_actions, _resolve, step_rewards
+
+NUM_ACTIONS = len(ACTIONS)
+TERMS = ("none", "max", "average")
+PAPER_ALPHA = 0.1675  # paper §V-A, found by the zero-order search of §IV-C
+MAX_EXACT_AGENTS = 6  # exact_term enumerates 5^(n-1) joint actions per agent
+
+
+def neighbours(positions, radius: int = 2) -> np.ndarray:
+    """(n, n) bool: Manhattan distance <= radius (paper §IV-C, d_n), no self."""
+    pos = np.asarray(positions)
+    near = np.abs(pos[:, None] - pos[None]).sum(-1) <= radius
+    np.fill_diagonal(near, False)
+    return near
+
+
+def _pair_rewards(env: GridEnv, i, j, actions_i) -> np.ndarray:
+    """r_j for every action of j, for pairs (i[p], j[p]) with i playing
+    actions_i[p, k]: returns (P, K, 5), only i and j on the map."""
+    P, K = actions_i.shape
+    # The pair in the agents' own index order (DHC's rule favours the lower index).
+    first, second = np.minimum(i, j), np.maximum(i, j)
+    j_slot = (j > i).astype(int)                                     # where j sits in the pair
+    pos = np.stack((env.positions[first], env.positions[second]), axis=1)       # (P, 2, 2)
+    pos = np.broadcast_to(pos[:, None, None], (P, K, NUM_ACTIONS, 2, 2))
+    a_i, a_j = np.broadcast_arrays(actions_i[:, :, None], np.arange(NUM_ACTIONS))
+    slot = j_slot[:, None, None]
+    acts = np.stack((np.where(slot, a_i, a_j), np.where(slot, a_j, a_i)), axis=-1)
+    nxt, collided = _resolve(env.obstacles, pos.reshape(-1, 2, 2), acts.reshape(-1, 2),
+                             env.conflict == "dhc")
+    nxt = nxt.reshape(P, K, NUM_ACTIONS, 2, 2)[np.arange(P), :, :, j_slot]     # (P, K, 5, 2)
+    collided = collided.reshape(P, K, NUM_ACTIONS, 2)[np.arange(P), :, :, j_slot]
+    now = np.broadcast_to(env.positions[j][:, None, None], nxt.shape)
+    return step_rewards(env.rewards, env.dist, now, nxt, a_j, collided,
+                        env.goals[j][:, None, None], agents=j[:, None, None])
+
+
+def pair_rewards(env: GridEnv, i: int, j: int) -> np.ndarray:
+    """(5, 5) r_j when only agents i and j act: row = i's action, column = j's."""
+    if i == j or not (0 <= i < env.num_agents and 0 <= j < env.num_agents):
+        raise ValueError(f"need two different agents in 0..{env.num_agents - 1}, got {i}, {j}")
+    actions_i = np.arange(NUM_ACTIONS)[None]
+    return _pair_rewards(env, np.array([i]), np.array([j]), actions_i)[0]
+
+
+def max_neighbour_table(env: GridEnv, radius: int = 2) -> np.ndarray:
+    """(n, 5) Eq. (5)'s term for every action each agent could take."""
+    return _max_neighbour(env, np.broadcast_to(np.arange(NUM_ACTIONS), (env.num_agents, 5)),
+                          radius)
+
+
+def max_neighbour_term(env: GridEnv, actions, radius: int = 2) -> np.ndarray:
+    """(n,) Eq. (5): mean over neighbours j of max_aj r_j(a_i, a_j)."""
+    actions = _as_actions(actions, (env.num_agents,))
+    return _max_neighbour(env, actions[:, None], radius)[:, 0]
+
+
+@functools.lru_cache
+def _ball(radius: int):
+    """Offsets (dr, dc) of the cells at Manhattan distance 1..radius."""
+    dr, dc = np.mgrid[-radius:radius + 1, -radius:radius + 1].reshape(2, -1)
+    keep = (np.abs(dr) + np.abs(dc) <= radius) & ((dr != 0) | (dc != 0))
+    return dr[keep], dc[keep]
+
+
+def _neighbour_pairs(positions: np.ndarray, radius: int, grid_shape) -> tuple:
+    """Ordered pairs (i, j) of neighbours, as neighbours() but O(n): each agent
+    looks up the cells of its Manhattan ball in an occupancy map."""
+    r = radius
+    dr, dc = _ball(radius)
+    occupant = np.full((grid_shape[0] + 2 * r, grid_shape[1] + 2 * r), -1)
+    occupant[positions[:, 0] + r, positions[:, 1] + r] = np.arange(len(positions))
+    near = occupant[positions[:, :1] + r + dr, positions[:, 1:] + r + dc]   # (n, ball)
+    i, k = np.nonzero(near >= 0)
+    return i, near[i, k]
+
+
+def _max_neighbour(env: GridEnv, actions: np.ndarray, radius: int) -> np.ndarray:
+    n, K = actions.shape
+    i, j = _neighbour_pairs(env.positions, radius, env.obstacles.shape)  # (P,) each
+    best = _pair_rewards(env, i, j, actions[i]).max(-1)              # (P, K): max over a_j
+    total = np.zeros((n, K))
+    np.add.at(total, i, best)
+    count = np.bincount(i, minlength=n)[:, None]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(count > 0, total / count, np.nan)
+
+
+def exact_term(env: GridEnv, actions) -> np.ndarray:
+    """(n,) Eq. (3): max over the other agents' joint actions of their mean
+    reward, every agent on the map acting. Brute force over 5^(n-1) joint
+    actions, so only up to MAX_EXACT_AGENTS agents."""
+    n = env.num_agents
+    if n > MAX_EXACT_AGENTS:
+        raise ValueError(f"exact_term enumerates 5^(n-1) joint actions; {n} agents is more "
+                         f"than its limit of {MAX_EXACT_AGENTS}")
+    actions = _as_actions(actions, (n,))
+    if n == 1:
+        return np.full(1, np.nan)
+    others = np.stack(np.meshgrid(*[np.arange(NUM_ACTIONS)] * (n - 1), indexing="ij"),
+                      -1).reshape(-1, n - 1)                         # (5^(n-1), n-1)
+    term = np.empty(n)
+    for i in range(n):
+        joint = np.insert(others, i, actions[i], axis=1)             # (J, n)
+        pos = np.broadcast_to(env.positions, (len(joint), n, 2))
+        nxt, collided = _resolve(env.obstacles, pos, joint, env.conflict == "dhc")
+        r = step_rewards(env.rewards, env.dist, pos, nxt, joint, collided, env.goals)
+        term[i] = np.delete(r, i, axis=1).mean(1).max()
+    return term
+
+
+def average_term(rewards, positions, radius: int | None = None) -> np.ndarray:
+    """(..., n) Eq. (2): mean of the other agents' actual rewards this step;
+    with a radius, only neighbours (positions before the step), as CoPO.
+    Leading axes of `rewards` are independent samples of the same state."""
+    rewards = np.asarray(rewards, dtype=float)
+    n = rewards.shape[-1]
+    mask = ~np.eye(n, dtype=bool) if radius is None else neighbours(positions, radius)
+    count = mask.sum(1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(count > 0, rewards @ mask.T / count, np.nan)
+
+
+def shape(rewards, term, alpha: float) -> np.ndarray:
+    """Eq. (1): (1 - alpha) r + alpha term; unshaped where the term is nan."""
+    rewards, term = np.asarray(rewards, dtype=float), np.asarray(term, dtype=float)
+    return np.where(np.isnan(term), rewards, (1 - alpha) * rewards + alpha * term)
+
+
+def term_spread(env: GridEnv, agent: int, action: int, samples: int = 64, *,
+                term: str = "average", rng=None, radius: int | None = None) -> np.ndarray:
+    """`samples` values of one agent's term with its action held fixed and the
+    other agents' actions drawn uniformly: the instability of §IV-A measured.
+    `term="average"`: Eq. (2) over the others' actual rewards (finish bonus
+    included, as the env pays it), `radius` None = all others;
+    `term="max"`: Eq. (5), `radius` None = d_n = 2. The state is not changed."""
+    if term not in ("average", "max"):
+        raise ValueError(f"term must be 'average' or 'max', got {term!r}")
+    rng = np.random.default_rng(rng)
+    n = env.num_agents
+    joint = rng.integers(0, NUM_ACTIONS, (samples, n))
+    joint[:, agent] = action
+    if term == "max":
+        table = max_neighbour_table(env, 2 if radius is None else radius)
+        return np.full(samples, table[agent, action])  # no a_j in it: the same every time
+    pos = np.broadcast_to(env.positions, (samples, n, 2))
+    nxt, collided = _resolve(env.obstacles, pos, joint, env.conflict == "dhc")
+    r = step_rewards(env.rewards, env.dist, pos, nxt, joint, collided, env.goals)
+    r[(nxt == env.goals).all((-1, -2))] = env.rewards.finish
+    return average_term(r, env.positions, radius)[:, agent]
+
+
+class ShapedEnv:
+    """A GridEnv whose step returns CoRS-shaped rewards, Eq. (1).
+
+    `term="max"`: Eq. (5) with neighbourhood radius `radius` (d_n = 2);
+    `term="average"`: Eq. (2) over all other agents, or over neighbours
+    within `average_radius` if given; `term="none"`: plain DHC.
+    `info["raw_rewards"]` keeps the environment's own rewards and
+    `info["term"]` the shaping term (nan where an agent had no neighbour).
+    """
+
+    def __init__(self, env: GridEnv, term: str = "max", alpha: float = PAPER_ALPHA,
+                 radius: int = 2, average_radius: int | None = None):
+        if term not in TERMS:
+            raise ValueError(f"term must be one of {TERMS}, got {term!r}")
+        if not 0 <= alpha <= 1:
+            raise ValueError(f"alpha must be in [0, 1], got {alpha}")
+        self.env, self.term, self.alpha = env, term, alpha
+        self.radius, self.average_radius = radius, average_radius
+
+    def __getattr__(self, name):
+        return getattr(self.env, name)
+
+    def reset(self):
+        return self.env.reset()
+
+    def step(self, actions):
+        before = self.env.positions
+        if self.term == "max":  # from the state before the step
+            term = max_neighbour_term(self.env, actions, self.radius)
+        obs, raw, terminated, truncated, info = self.env.step(actions)
+        if self.term == "average":
+            term = average_term(raw, before, self.average_radius)
+        elif self.term == "none":
+            term = np.full(len(raw), np.nan)
+        info = dict(info, raw_rewards=raw, term=term)
+        return obs, shape(raw, term, self.alpha), terminated, truncated, info

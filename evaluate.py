@@ -1,0 +1,170 @@
+"""Evaluate a policy on instance files: success rate, average steps, lower bound.
+
+    python evaluate.py --checkpoint checkpoints/cpu_max.pt          # shipped 40x40 sets
+    python evaluate.py --policy greedy                              # the no-learning baseline
+    python evaluate.py --checkpoint PATH --sizes 40 80 --json out.json
+    python evaluate.py --checkpoint PATH --instances my_set.npz --max-steps 300
+    python evaluate.py --random 40 1 --random 20 2                  # fresh instances
+
+Protocol (paper §V, DHC's test script): every instance runs until all agents
+stand on their goals at once or the step limit (256 on 40x40, 386 on 80x80);
+success rate = share of instances solved; average steps = mean episode length
+over all instances, a failed one counting the limit; lower bound = mean over
+instances of the longest individual shortest path. All instances of a file
+run together, one batched forward per step.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+import env as E
+from model import Network, comm_neighbours
+
+DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "checkpoints" / "cpu_max.pt"
+
+
+def greedy_actions(obs: np.ndarray) -> np.ndarray:
+    """The greedy shortest-path follower (design.md §5): the first move, in
+    action order, that shortens the agent's way (its heuristic channel is set
+    at the agent's own cell); stay if none does. No learning."""
+    r = obs.shape[-1] // 2
+    shortens = obs[:, 2:6, r, r]                                   # (N, 4): up, down, left, right
+    return np.where(shortens.any(1), 1 + shortens.argmax(1), 0)
+
+
+@torch.no_grad()
+def run_instances(maps, starts, goals, policy, max_steps: int, conflict: str = "paper",
+                  progress: bool = False, desc: str = "") -> np.ndarray:
+    """Run every instance to success or `max_steps`; returns the episode
+    lengths (max_steps where it failed) and a bool array of successes.
+    `policy` is a Network or the string "greedy"."""
+    envs = [E.GridEnv(m, s, g, max_steps=max_steps, conflict=conflict)
+            for m, s, g in zip(maps, starts, goals)]
+    K, n = len(envs), envs[0].num_agents
+    obs = np.stack([e.observe() for e in envs])                    # (K, n, 6, V, V)
+    active = np.ones(K, bool)
+    steps = np.full(K, max_steps)
+    solved = np.zeros(K, bool)
+    net = None if isinstance(policy, str) else policy
+    if net is not None:
+        device = net.advantage.weight.device
+        hidden = net.initial_hidden(K * n).view(K, n, -1)
+    for t in tqdm(range(max_steps), disable=not progress, desc=desc, leave=False):
+        live = np.flatnonzero(active)
+        flat_obs = obs[live].reshape(-1, *obs.shape[2:])           # (k*n, 6, V, V)
+        if net is None:
+            actions = greedy_actions(flat_obs).reshape(len(live), n)
+        else:
+            pos = np.stack([envs[k].positions for k in live])      # (k, n, 2)
+            near = comm_neighbours(pos, net.config.comm_agents, net.config.obs_radius)
+            near = np.where(near >= 0, near + (np.arange(len(live)) * n)[:, None, None], -1)
+            q, h = net.step(torch.from_numpy(flat_obs).float().to(device),
+                            hidden[live].reshape(len(live) * n, -1),
+                            torch.from_numpy(near.reshape(-1, near.shape[-1])).to(device))
+            hidden[live] = h.view(len(live), n, -1)
+            actions = q.argmax(1).cpu().numpy().reshape(len(live), n)
+        for k, a in zip(live, actions):
+            obs[k], _, terminated, truncated, _ = envs[k].step(a)
+            if terminated:
+                steps[k], solved[k], active[k] = envs[k].t, True, False
+            elif truncated:
+                active[k] = False
+        if not active.any():
+            break
+    return steps, solved
+
+
+def lower_bound(maps, starts, goals) -> float:
+    """Mean over instances of the longest individual shortest path."""
+    return float(np.mean([E.GridEnv(m, s, g).shortest_paths.max()
+                          for m, s, g in zip(maps, starts, goals)]))
+
+
+def evaluate_file(path, policy, max_steps=None, conflict="paper", limit=None,
+                  progress=False, instances=None) -> dict:
+    """One row of the results table; `instances` = (maps, starts, goals)
+    instead of reading `path` (which then only names the row)."""
+    maps, starts, goals = instances if instances is not None else E.load_instances(path)
+    if limit:
+        maps, starts, goals = maps[:limit], starts[:limit], goals[:limit]
+    size = maps.shape[1]
+    if max_steps is None:
+        max_steps = E.TESTSET_MAX_STEPS.get(size, 256)
+    t0 = time.perf_counter()
+    steps, solved = run_instances(maps, starts, goals, policy, max_steps, conflict,
+                                  progress, desc=Path(path).name)
+    return dict(file=str(path), size=size, agents=starts.shape[1], instances=len(maps),
+                max_steps=max_steps, success=float(solved.mean()),
+                average_steps=float(steps.mean()), lower_bound=lower_bound(maps, starts, goals),
+                seconds=round(time.perf_counter() - t0, 1))
+
+
+def print_table(rows, title):
+    print(title)
+    print(f"{'instances':<28}{'agents':>7}{'success %':>11}{'avg steps':>11}"
+          f"{'lower bnd':>11}{'time s':>8}")
+    for r in rows:
+        print(f"{Path(r['file']).name[:27]:<28}{r['agents']:>7}{100 * r['success']:>11.1f}"
+              f"{r['average_steps']:>11.2f}{r['lower_bound']:>11.2f}{r['seconds']:>8.1f}")
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--checkpoint", default=str(DEFAULT_CHECKPOINT),
+                   help="policy.pt or checkpoint.pt from train.py [%(default)s]")
+    p.add_argument("--policy", choices=["network", "greedy"], default="network",
+                   help="greedy: the shortest-path follower instead of a checkpoint")
+    p.add_argument("--instances", nargs="+", help="npz instance files (default: shipped sets)")
+    p.add_argument("--sizes", nargs="+", type=int, default=[40], choices=[40, 80],
+                   help="which shipped sets when --instances is not given [40]")
+    p.add_argument("--random", nargs=2, type=int, action="append", metavar=("SIZE", "AGENTS"),
+                   help="instead, 200 fresh instances of this size and agent count at density "
+                        "0.3 (seeded by --seed); may be repeated")
+    p.add_argument("--seed", type=int, default=1, help="seed of --random instances [1]")
+    p.add_argument("--max-steps", type=int, help="step limit (default 256 on 40x40, 386 on 80x80)")
+    p.add_argument("--conflict", choices=E.CONFLICT_RULES, default="paper")
+    p.add_argument("--limit", type=int, help="only the first N instances of each file")
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--json", help="write the results here")
+    args = p.parse_args(argv)
+    torch.set_num_threads(args.threads)
+
+    if args.random:
+        jobs = [(f"random_{s}x{s}_{n}agents_seed{args.seed}",
+                 E.generate_instances(s, n, E.TESTSET_SIZE, E.TESTSET_DENSITY, args.seed))
+                for s, n in args.random]
+    else:
+        jobs = [(path, None) for path in args.instances or
+                [E.testset_path(s, n) for s in args.sizes for n in E.TESTSET_AGENTS[s]]]
+    if args.policy == "greedy":
+        policy, title = "greedy", "greedy shortest-path follower"
+    else:
+        from train import load_policy
+        try:
+            policy, cfg = load_policy(args.checkpoint)
+        except (ValueError, FileNotFoundError) as err:
+            sys.exit(f"error: {err}")
+        title = f"{args.checkpoint} (term={cfg.term}, alpha={cfg.alpha:g}, preset={cfg.preset})"
+    rows = []
+    for path, instances in jobs:
+        try:
+            rows.append(evaluate_file(path, policy, args.max_steps, args.conflict, args.limit,
+                                      progress=sys.stderr.isatty(), instances=instances))
+        except (ValueError, FileNotFoundError) as err:
+            sys.exit(f"error: {err}")
+    print_table(rows, title)
+    if args.json:
+        Path(args.json).write_text(json.dumps(dict(policy=title, results=rows), indent=1))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,186 @@
+"""train.py and evaluate.py run end to end in small settings (whether they
+*learn* is shown by the README's results, not by a test)."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import torch
+
+import env as E
+import evaluate
+import train as T
+from conftest import ROOT
+
+
+def tiny(**kw):
+    return T.make_config("smoke", **{"updates": 8, "log_every": 2, "checkpoint_every": 4, **kw})
+
+
+def test_smoke_preset_runs_from_the_command_line(tmp_path):
+    out = tmp_path / "run"
+    done = subprocess.run([sys.executable, "train.py", "--preset", "smoke", "--out", str(out),
+                           "--no-progress"], cwd=ROOT, capture_output=True, text=True,
+                          timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert "done: 40 updates" in done.stdout
+    for name in ("config.json", "log.csv", "curves.png", "checkpoint.pt", "policy.pt"):
+        assert (out / name).is_file(), name
+    log = T.read_log(out / "log.csv")
+    assert log["update"].tolist() == [10, 20, 30, 40]
+    assert np.isfinite(log["loss"]).all()
+
+
+def test_same_seed_same_first_updates(tmp_path):
+    a = T.train(tiny(), out=tmp_path / "a", progress=False, echo=lambda s: None)
+    b = T.train(tiny(), out=tmp_path / "b", progress=False, echo=lambda s: None)
+    c = T.train(tiny(seed=1), out=tmp_path / "c", progress=False, echo=lambda s: None)
+    la, lb, lc = (T.read_log(r["out"] / "log.csv")["loss"] for r in (a, b, c))
+    np.testing.assert_array_equal(la, lb)
+    assert not np.array_equal(la, lc)
+
+
+def test_resume_after_a_kill(tmp_path):
+    out = tmp_path / "run"
+    cmd = [sys.executable, "train.py", "--preset", "smoke", "--updates", "120",
+           "--checkpoint-every", "10", "--out", str(out), "--no-progress"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.time() + 240
+    while not (out / "checkpoint.pt").exists() and time.time() < deadline:
+        time.sleep(0.2)
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert proc.returncode != 0, "the run finished before it could be killed"
+    saved = T.load_checkpoint(out / "checkpoint.pt")["learner"]["updates"]
+    assert 10 <= saved < 120 and saved % 10 == 0
+    done = subprocess.run([sys.executable, "train.py", "--resume", str(out), "--no-progress"],
+                          cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert f"resumed {out} at update {saved}" in done.stdout
+    assert T.load_checkpoint(out / "checkpoint.pt")["learner"]["updates"] == 120
+    updates = T.read_log(out / "log.csv")["update"]
+    assert updates[-1] == 120 and (np.diff(updates) > 0).all()
+
+
+def test_bad_checkpoints_give_clear_errors(tmp_path):
+    run = T.train(tiny(updates=2), out=tmp_path / "run", progress=False, echo=lambda s: None)
+    out = run["out"]
+    good = (out / "checkpoint.pt").read_bytes()
+    (out / "checkpoint.pt").write_bytes(good[: len(good) // 3])
+    with pytest.raises(ValueError, match="corrupted"):
+        T.resume(out, progress=False)
+    torch.save({"format": "something else"}, out / "checkpoint.pt")
+    with pytest.raises(ValueError, match="not a cors-checkpoint"):
+        T.resume(out, progress=False)
+    (out / "checkpoint.pt").write_bytes(good)
+    cfg = json.loads((out / "config.json").read_text())
+    (out / "config.json").write_text(json.dumps({**cfg, "channels": 99}))
+    with pytest.raises(ValueError, match="channels"):
+        T.resume(out, progress=False)
+    with pytest.raises(FileNotFoundError):
+        T.resume(tmp_path / "nowhere", progress=False)
+    with pytest.raises(ValueError, match="not a torch checkpoint"):
+        T.load_policy(tmp_path / "run" / "log.csv")
+
+
+def test_n_step_targets():
+    r = np.array([[-0.07], [-0.07], [3.0]], dtype=np.float32)
+    ret, boot, m = T.n_step_targets(r, terminated=True, n_step=2, gamma=0.5)
+    np.testing.assert_allclose(ret[:, 0], [-0.07 - 0.035, -0.07 + 1.5, 3.0])
+    np.testing.assert_allclose(boot, [0.25, 0.0, 0.0])          # no bootstrap past the goal
+    assert m.tolist() == [2, 2, 1]
+    _, boot, _ = T.n_step_targets(r, terminated=False, n_step=2, gamma=0.5)
+    np.testing.assert_allclose(boot, [0.25, 0.25, 0.5])         # truncated: bootstrap
+
+
+def test_curriculum_unlocks_neighbours():
+    cfg = T.make_config("smoke", unlock_window=4, max_agents=3, max_size=15)
+    cur = T.Curriculum(cfg)
+    for ok in (True, True, True, False):
+        assert cur.record((1, 10), ok) == []                  # 3/4 < 0.9
+    new = []
+    for _ in range(4):
+        new += cur.record((1, 10), True)
+    assert new == [(2, 10), (1, 15)]
+    for _ in range(4):
+        cur.record((1, 15), True)
+    assert (1, 20) not in cur.unlocked and (2, 15) in cur.unlocked   # capped at 15
+
+
+def test_epsilons_follow_dhc():
+    eps = T.epsilons(16)
+    assert eps[0] == pytest.approx(0.4) and eps[-1] == pytest.approx(0.4 ** 8)
+
+
+def test_cli_rejects_bad_flags():
+    done = subprocess.run([sys.executable, "train.py", "--term", "exact"], cwd=ROOT,
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode != 0 and "--term must be one of" in done.stderr
+
+
+# ---------------------------------------------------------------- evaluate
+
+def test_greedy_follower_actions():
+    env = E.GridEnv(np.zeros((3, 3), bool), [[1, 1], [0, 0]], [[1, 1], [2, 2]])
+    assert evaluate.greedy_actions(env.observe()).tolist() == [0, 2]   # on goal: stay; down first
+
+
+def test_evaluate_greedy_and_checkpoint(tmp_path):
+    path = E.testset_path(40, 4)
+    row = evaluate.evaluate_file(path, "greedy", limit=5)
+    assert row["instances"] == 5 and 0 <= row["success"] <= 1
+    assert row["lower_bound"] <= row["average_steps"] <= 256
+    run = T.train(tiny(updates=2), out=tmp_path / "run", progress=False, echo=lambda s: None)
+    net, cfg = T.load_policy(run["out"] / "policy.pt")
+    row = evaluate.evaluate_file(path, net, limit=3, max_steps=20)
+    assert row["instances"] == 3 and row["max_steps"] == 20 and row["average_steps"] <= 20
+
+
+def test_evaluate_cli(tmp_path):
+    out = tmp_path / "r.json"
+    done = subprocess.run([sys.executable, "evaluate.py", "--policy", "greedy", "--limit", "4",
+                           "--instances", str(E.testset_path(40, 8)), "--json", str(out)],
+                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert "40x40_8agents.npz" in done.stdout
+    assert json.loads(out.read_text())["results"][0]["instances"] == 4
+    done = subprocess.run([sys.executable, "evaluate.py", "--checkpoint", str(out)], cwd=ROOT,
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode != 0 and "error:" in done.stderr
+
+
+def test_solved_instance_stops_early():
+    grid = np.zeros((1, 3), np.uint8)[None]
+    steps, solved = evaluate.run_instances(grid, np.array([[[0, 0]]]), np.array([[[0, 2]]]),
+                                           "greedy", max_steps=10)
+    assert steps.tolist() == [2] and solved.tolist() == [True]
+
+
+def test_collate_offsets_beyond_int8():
+    # comm indices are stored as int8; a batch wider than 127 agents must still work
+    cfg = T.make_config("smoke", batch_size=200)
+    replay = T.Replay(cfg)
+    rng = np.random.default_rng(0)
+    L, n = 12, 10
+    for _ in range(30):
+        obs = rng.random((L + 1, n, 6, 9, 9)) < 0.3
+        ret, boot, hor = T.n_step_targets(np.zeros((L, n), np.float32), False, 2, 0.99)
+        replay.add(T.Episode(
+            obs=np.packbits(obs.reshape(L + 1, n, -1), axis=-1),
+            hidden=np.zeros((L + 1, n, cfg.hidden), np.float16),
+            comm=np.stack([T.comm_neighbours(rng.integers(0, 4, (n, 2))) for _ in range(L + 1)]
+                          ).astype(np.int8),
+            actions=np.zeros((L, n), np.int8), returns=ret, bootstrap=boot, horizon=hor,
+            view_shape=(6, 9, 9)))
+    idx, weight, b = replay.sample(rng, 200)
+    assert b["obs"].shape[1] == b["agents"].sum() >= 200
+    assert b["comm"].max() >= 128 and b["comm"].max() < b["obs"].shape[1]
+    cols = np.cumsum(np.r_[0, b["agents"]])
+    for a, z in zip(cols[:-1], cols[1:]):                     # nobody listens across chunks
+        block = b["comm"][:, a:z]
+        assert ((block == -1) | ((block >= a) & (block < z))).all()
