@@ -1,7 +1,7 @@
 """Train CoRS-DHC in one process: IQL over a shared DHC network, CoRS rewards.
 
     python train.py                          # the CPU preset (about 50 min on 2 cores)
-    python train.py --preset smoke           # a minute, to see it run
+    python train.py --preset smoke           # seconds, to see it run
     python train.py --term none              # plain DHC rewards
     python train.py --resume runs/NAME       # continue a killed run
 
@@ -134,7 +134,7 @@ class Config:
 
 
 PRESETS = {
-    # Proves every piece runs; tests use it. A minute or less on 2 cores.
+    # Proves every piece runs; tests use it. Seconds on 2 cores.
     "smoke": dict(channels=8, hidden=16, max_agents=3, max_size=15, num_envs=4,
                   agent_steps_per_update=64, buffer_agent_steps=20_000, learning_starts=300,
                   episode_steps=64, batch_size=8, seq_len=8, burn_in=2, updates=40,
