@@ -40,14 +40,24 @@ def greedy_actions(obs: np.ndarray) -> np.ndarray:
     return np.where(shortens.any(1), 1 + shortens.argmax(1), 0)
 
 
-@torch.no_grad()
+def make_envs(maps, starts, goals, max_steps: int, conflict: str = "paper") -> list:
+    return [E.GridEnv(m, s, g, max_steps=max_steps, conflict=conflict)
+            for m, s, g in zip(maps, starts, goals)]
+
+
 def run_instances(maps, starts, goals, policy, max_steps: int, conflict: str = "paper",
-                  progress: bool = False, desc: str = "") -> np.ndarray:
+                  progress: bool = False, desc: str = "") -> tuple:
     """Run every instance to success or `max_steps`; returns the episode
     lengths (max_steps where it failed) and a bool array of successes.
     `policy` is a Network or the string "greedy"."""
-    envs = [E.GridEnv(m, s, g, max_steps=max_steps, conflict=conflict)
-            for m, s, g in zip(maps, starts, goals)]
+    return run_envs(make_envs(maps, starts, goals, max_steps, conflict), policy, progress, desc)
+
+
+@torch.no_grad()
+def run_envs(envs: list, policy, progress: bool = False, desc: str = "") -> tuple:
+    """run_instances on environments already built (all with the same agent
+    count and step limit); they are stepped to their end."""
+    max_steps = envs[0].max_steps
     K, n = len(envs), envs[0].num_agents
     obs = np.stack([e.observe() for e in envs])                    # (K, n, 6, V, V)
     active = np.ones(K, bool)
@@ -82,10 +92,9 @@ def run_instances(maps, starts, goals, policy, max_steps: int, conflict: str = "
     return steps, solved
 
 
-def lower_bound(maps, starts, goals) -> float:
+def lower_bound(envs: list) -> float:
     """Mean over instances of the longest individual shortest path."""
-    return float(np.mean([E.GridEnv(m, s, g).shortest_paths.max()
-                          for m, s, g in zip(maps, starts, goals)]))
+    return float(np.mean([e.shortest_paths.max() for e in envs]))
 
 
 def evaluate_file(path, policy, max_steps=None, conflict="paper", limit=None,
@@ -99,11 +108,12 @@ def evaluate_file(path, policy, max_steps=None, conflict="paper", limit=None,
     if max_steps is None:
         max_steps = E.TESTSET_MAX_STEPS.get(size, 256)
     t0 = time.perf_counter()
-    steps, solved = run_instances(maps, starts, goals, policy, max_steps, conflict,
-                                  progress, desc=Path(path).name)
+    envs = make_envs(maps, starts, goals, max_steps, conflict)
+    bound = lower_bound(envs)
+    steps, solved = run_envs(envs, policy, progress, desc=Path(path).name)
     return dict(file=str(path), size=size, agents=starts.shape[1], instances=len(maps),
                 max_steps=max_steps, success=float(solved.mean()),
-                average_steps=float(steps.mean()), lower_bound=lower_bound(maps, starts, goals),
+                average_steps=float(steps.mean()), lower_bound=bound,
                 seconds=round(time.perf_counter() - t0, 1))
 
 
