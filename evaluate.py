@@ -40,6 +40,78 @@ def greedy_actions(obs: np.ndarray) -> np.ndarray:
     return np.where(shortens.any(1), 1 + shortens.argmax(1), 0)
 
 
+def greedy_mask(obs: np.ndarray) -> np.ndarray:
+    """(N,) uint8 bit set of the moves the greedy follower counts as right:
+    bit a set for every action a that shortens the agent's way, bit 0
+    (stay) where none does (on its goal)."""
+    r = obs.shape[-1] // 2
+    shortens = obs[:, 2:6, r, r].astype(np.uint8)                  # (N, 4)
+    bits = (shortens << np.arange(1, 5, dtype=np.uint8)).sum(1).astype(np.uint8)
+    return np.where(bits == 0, 1, bits).astype(np.uint8)
+
+
+class PIBT:
+    """Priority Inheritance with Backtracking (Okumura et al., AIJ 2022), one
+    joint step at a time: a centralised planner that sees every agent. Agents
+    plan in priority order; each takes its nearest-to-goal free neighbour
+    cell (ties: action order), and an agent standing there must move away
+    first (inheritance) or the cell is given up (backtracking). Priority
+    grows by 1 each step an agent is off its goal and drops to its fraction
+    on it (pypibt's rule). Its joint moves never collide under either
+    conflict rule. Call it once per environment step: it keeps the
+    priorities of the episode."""
+
+    def __init__(self, env: E.GridEnv):
+        self.env = env
+        H, W = env.obstacles.shape
+        self.W, n = W, env.num_agents
+        d = env.dist.reshape(n, -1).astype(np.float64)
+        d[:, env.obstacles.ravel()] = np.inf
+        self.dist = d                                                # (n, H*W), inf on walls
+        self.priority = env.shortest_paths / (H * W)
+        self.t = env.t
+
+    def __call__(self) -> np.ndarray:
+        env, W = self.env, self.W
+        pos = env.positions
+        if env.t != self.t:
+            on_goal = (pos == env.goals).all(1)
+            self.priority = np.where(on_goal, self.priority % 1, self.priority + 1)
+            self.t = env.t
+        n = len(pos)
+        H = env.obstacles.shape[0]
+        target = pos[:, None] + E.DELTAS                               # (n, 5, 2)
+        inside = ((target >= 0) & (target < (H, W))).all(-1)
+        cell = np.where(inside, target[..., 0] * W + target[..., 1], 0)
+        cost = np.where(inside, np.take_along_axis(self.dist, cell, 1), np.inf)
+        order = np.argsort(cost, axis=1, kind="stable")
+        here = (pos[:, 0] * W + pos[:, 1]).tolist()
+        options = [[c for c, k in zip(cell[i, order[i]].tolist(), cost[i, order[i]])
+                    if k < np.inf] for i in range(n)]
+        now = {c: i for i, c in enumerate(here)}
+        taken, to = {}, [-1] * n
+
+        def plan(i: int) -> bool:
+            for c in options[i]:
+                if c in taken:
+                    continue
+                j = now.get(c, -1)
+                if j >= 0 and to[j] == here[i]:               # j already moves into i's cell
+                    continue
+                to[i], taken[c] = c, i
+                if j >= 0 and j != i and to[j] < 0 and not plan(j):
+                    continue
+                return True
+            to[i], taken[here[i]] = here[i], i
+            return False
+
+        for i in np.argsort(-self.priority, kind="stable").tolist():
+            if to[i] < 0:
+                plan(i)
+        step = np.array(to) - np.array(here)
+        return np.select([step == -W, step == W, step == -1, step == 1], [1, 2, 3, 4], 0)
+
+
 def make_envs(maps, starts, goals, max_steps: int, conflict: str = "paper") -> list:
     return [E.GridEnv(m, s, g, max_steps=max_steps, conflict=conflict)
             for m, s, g in zip(maps, starts, goals)]
@@ -49,7 +121,7 @@ def run_instances(maps, starts, goals, policy, max_steps: int, conflict: str = "
                   progress: bool = False, desc: str = "") -> tuple:
     """Run every instance to success or `max_steps`; returns the episode
     lengths (max_steps where it failed) and a bool array of successes.
-    `policy` is a Network or the string "greedy"."""
+    `policy` is a Network, "greedy" or "pibt" (the centralised planner)."""
     return run_envs(make_envs(maps, starts, goals, max_steps, conflict), policy, progress, desc)
 
 
@@ -64,13 +136,16 @@ def run_envs(envs: list, policy, progress: bool = False, desc: str = "") -> tupl
     steps = np.full(K, max_steps)
     solved = np.zeros(K, bool)
     net = None if isinstance(policy, str) else policy
+    planners = [PIBT(e) for e in envs] if policy == "pibt" else None
     if net is not None:
         device = net.advantage.weight.device
         hidden = net.initial_hidden(K * n).view(K, n, -1)
     for t in tqdm(range(max_steps), disable=not progress, desc=desc, leave=False):
         live = np.flatnonzero(active)
         flat_obs = obs[live].reshape(-1, *obs.shape[2:])           # (k*n, 6, V, V)
-        if net is None:
+        if planners is not None:
+            actions = [planners[k]() for k in live]
+        elif net is None:
             actions = greedy_actions(flat_obs).reshape(len(live), n)
         else:
             pos = np.stack([envs[k].positions for k in live])      # (k, n, 2)
@@ -131,8 +206,9 @@ def main(argv=None):
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--checkpoint", default=str(DEFAULT_CHECKPOINT),
                    help="policy.pt or checkpoint.pt from train.py [%(default)s]")
-    p.add_argument("--policy", choices=["network", "greedy"], default="network",
-                   help="greedy: the shortest-path follower instead of a checkpoint")
+    p.add_argument("--policy", choices=["network", "greedy", "pibt"], default="network",
+                   help="instead of a checkpoint: greedy, the shortest-path follower; pibt, "
+                        "the centralised PIBT planner (sees every agent, not a fair rival)")
     p.add_argument("--instances", nargs="+", help="npz instance files (default: shipped sets)")
     p.add_argument("--sizes", nargs="+", type=int, default=[40], choices=[40, 80],
                    help="which shipped sets when --instances is not given [40]")
@@ -157,6 +233,8 @@ def main(argv=None):
                 [E.testset_path(s, n) for s in args.sizes for n in E.TESTSET_AGENTS[s]]]
     if args.policy == "greedy":
         policy, title = "greedy", "greedy shortest-path follower"
+    elif args.policy == "pibt":
+        policy, title = "pibt", "PIBT, centralised one-step planner (the prior's expert)"
     else:
         from train import load_policy
         try:

@@ -31,7 +31,9 @@ from torch.nn import functional as F
 from tqdm import tqdm
 
 import cors
-from env import GridEnv, Rewards, random_instance
+import evaluate
+from env import (TESTSET_DENSITY, TESTSET_MAX_STEPS, GridEnv, Rewards, generate_instances,
+                 random_instance)
 from model import ModelConfig, Network, comm_neighbours
 
 CHECKPOINT_FORMAT = "cors-checkpoint-1"
@@ -70,6 +72,9 @@ class Config:
     max_size: int = 40
     """... and growing the map here (paper: 40); start = max fixes one setting"""
     size_step: int = 5
+    curriculum: bool = True
+    """False: every setting from (start_agents, start_size) to (max_agents,
+    max_size) is unlocked from the start, a fixed uniform mixture"""
     unlock_success: float = 0.9
     """unlock (n+1, L) and (n, L+5) once a setting reaches this success ..."""
     unlock_window: int = 200
@@ -110,6 +115,23 @@ class Config:
     """updates between target-network copies (DHC: 2000)"""
     updates: int = 8000
     """length of the run in learner updates (paper: 500k)"""
+    # -- demonstration prior (DQfD's large-margin loss; not in the paper)
+    prior: str = "none"
+    """expert whose moves a margin loss asks Q to prefer: none, greedy (any
+    shortening move), pibt (the centralised PIBT planner's move)"""
+    prior_weight: float = 1.0
+    """weight of the margin loss where the agent sees no other agent"""
+    prior_crowded_weight: float = 1.0
+    """... and where it sees another agent (there greedy is not optimal)"""
+    prior_margin: float = 0.8
+    # -- validation: the greedy policy (epsilon = 0) on fixed fresh instances
+    eval_every: int = 500
+    """updates between two validations (and one at the end); 0: never"""
+    val_agents: tuple = (1, 4, 8, 16)
+    val_size: int = 40
+    val_instances: int = 50
+    val_seed: int = 777
+    """never the test sets' seed: these instances choose recipes"""
     # -- run
     log_every: int = 50
     checkpoint_every: int = 500
@@ -130,7 +152,15 @@ class Config:
             raise ValueError("need 1 <= start_agents <= max_agents and 2 <= start_size <= max_size")
         if self.num_envs < 1 or self.batch_size < 1 or self.updates < 0:
             raise ValueError("num_envs and batch_size must be >= 1, updates >= 0")
+        if self.prior not in PRIORS:
+            raise ValueError(f"--prior must be one of {PRIORS}, got {self.prior!r}")
+        if self.eval_every and self.eval_every % self.log_every:
+            raise ValueError(f"--eval-every ({self.eval_every}) must be a multiple of "
+                             f"--log-every ({self.log_every})")
         return self
+
+
+PRIORS = ("none", "greedy", "pibt")
 
 
 PRESETS = {
@@ -165,7 +195,10 @@ class Curriculum:
     def __init__(self, cfg: Config):
         self.cfg = cfg
         self.unlocked = [(cfg.start_agents, cfg.start_size)]
-        self.history = {self.unlocked[0]: collections.deque(maxlen=cfg.unlock_window)}
+        if not cfg.curriculum:
+            self.unlocked = [(n, size) for n in range(cfg.start_agents, cfg.max_agents + 1)
+                             for size in range(cfg.start_size, cfg.max_size + 1, cfg.size_step)]
+        self.history = {s: collections.deque(maxlen=cfg.unlock_window) for s in self.unlocked}
 
     def sample(self, rng: np.random.Generator) -> tuple:
         return self.unlocked[rng.integers(len(self.unlocked))]
@@ -211,6 +244,7 @@ class Episode:
     bootstrap: np.ndarray   # (L,) float32: gamma^m, 0 where the episode terminated within m
     horizon: np.ndarray     # (L,) int: m = min(n_step, L - t), where the bootstrap obs is
     view_shape: tuple
+    expert: np.ndarray = None   # (L, n) uint8: bit a set where the prior's expert approves action a
 
     @property
     def steps(self):
@@ -295,6 +329,7 @@ class Replay:
         returns = np.zeros((S, n_total), np.float32)
         bootstrap = np.zeros((S, n_total), np.float32)
         boot_at = np.zeros((S, n_total), np.int64)
+        expert = np.zeros((S, n_total), np.uint8)  # 0: no label
         hidden = np.zeros((n_total, chunks[0][0].hidden.shape[2]), np.float32)
         col = 0
         for ep, start in chunks:
@@ -315,11 +350,13 @@ class Replay:
             returns[kt, cols] = ep.returns[t]
             bootstrap[kt, cols] = ep.bootstrap[t, None]
             boot_at[kt, cols] = (kt + ep.horizon[t])[:, None]
+            if ep.expert is not None:
+                expert[kt, cols] = ep.expert[t]
             col += n
         obs = np.unpackbits(obs, axis=-1, count=int(np.prod(view))).reshape(S, n_total, *view)
         return dict(obs=obs, comm=comm, valid=valid, trained=trained, actions=actions,
                     returns=returns, bootstrap=bootstrap, boot_at=boot_at, hidden=hidden,
-                    agents=np.array([ep.actions.shape[1] for ep, _ in chunks]))
+                    expert=expert, agents=np.array([ep.actions.shape[1] for ep, _ in chunks]))
 
     def state_dict(self):
         return {"episodes": [dataclasses.asdict(e) for e in self.episodes],
@@ -362,8 +399,9 @@ class Actors:
                                      conflict=self.cfg.conflict),
                              term=self.cfg.term, alpha=self.cfg.alpha)
         obs, _ = env.reset()
+        planner = evaluate.PIBT(env.env) if self.cfg.prior == "pibt" else None
         return dict(env=env, setting=setting, obs=obs, hidden=self.net.initial_hidden(n),
-                    record=collections.defaultdict(list))
+                    planner=planner, record=collections.defaultdict(list))
 
     @torch.no_grad()
     def step(self, replay: Replay, warm_up: bool = False) -> tuple:
@@ -392,6 +430,10 @@ class Actors:
             rec["hidden"].append(s["hidden"])
             rec["comm"].append(s["comm"])
             rec["actions"].append(actions)
+            if self.cfg.prior == "greedy":
+                rec["expert"].append(evaluate.greedy_mask(s["obs"]))
+            elif self.cfg.prior == "pibt":
+                rec["expert"].append(np.left_shift(1, s["planner"]()).astype(np.uint8))
             obs, shaped, terminated, truncated, info = env.step(actions)
             rec["rewards"].append(shaped)
             rec["raw"].append(info["raw_rewards"])
@@ -414,7 +456,8 @@ class Actors:
             obs=np.packbits(obs.reshape(*obs.shape[:2], -1), axis=-1),
             hidden=hidden.astype(np.float16), comm=np.stack(rec["comm"] + [near]).astype(np.int8),
             actions=np.stack(rec["actions"]).astype(np.int8), returns=returns,
-            bootstrap=bootstrap, horizon=horizon, view_shape=obs.shape[2:]))
+            bootstrap=bootstrap, horizon=horizon, view_shape=obs.shape[2:],
+            expert=np.stack(rec["expert"]) if rec["expert"] else None))
         unlocked = self.curriculum.record(s["setting"], terminated)
         return dict(setting=s["setting"], success=terminated, steps=len(rewards),
                     raw_return=float(np.stack(rec["raw"]).sum(0).mean()),
@@ -457,6 +500,13 @@ class Learner:
         mask = t["trained"][B:B + T].float()
         w = torch.from_numpy(np.repeat(weight, agents)).float().to(self.device)    # (N,)
         loss = (F.huber_loss(q_taken, y, reduction="none") * mask * w).sum() / mask.sum()
+        prior = torch.zeros(())
+        if cfg.prior != "none":
+            crowded = obs[B:B + T, :, 0].flatten(2).any(-1)                      # (T, N)
+            prior = margin_loss(q, t["expert"][B:B + T], cfg.prior_margin)
+            prior_w = torch.where(crowded, cfg.prior_crowded_weight, cfg.prior_weight)
+            prior = (prior * prior_w * mask).sum() / mask.sum()
+            loss = loss + prior
         self.opt.zero_grad()
         loss.backward()
         grad_norm = torch.nn.utils.clip_grad_norm_(self.net.parameters(), cfg.grad_clip)
@@ -472,7 +522,7 @@ class Learner:
         td_mean = np.add.reduceat(err.sum(0), cols[:-1]) / np.maximum(
             np.add.reduceat(mask.sum(0).cpu().numpy(), cols[:-1]), 1)
         replay.update(idx, td_max, td_mean)
-        return dict(loss=loss.item(), q=q_taken.detach().mean().item(),
+        return dict(loss=loss.item(), prior=prior.item(), q=q_taken.detach().mean().item(),
                     grad_norm=float(grad_norm), targets=int(mask.sum().item()))
 
     def state_dict(self):
@@ -486,6 +536,17 @@ class Learner:
         self.opt.load_state_dict(state["opt"])
         self.sched.load_state_dict(state["sched"])
         self.updates = state["updates"]
+
+
+def margin_loss(q: torch.Tensor, approved: torch.Tensor, margin: float) -> torch.Tensor:
+    """DQfD's large-margin loss (Hester et al. 2018, Eq. 2), for a set of
+    approved actions: max_a [Q(a) + margin * (a not approved)] - max over
+    approved Q. q (..., 5); approved (...) uint8 bit sets; 0 where unlabelled."""
+    bits = (approved[..., None].long() >> torch.arange(q.shape[-1], device=q.device)) & 1
+    good = bits.bool()
+    best_good = q.masked_fill(~good, float("-inf")).max(-1).values
+    best_any = (q + margin * (~good).float()).max(-1).values
+    return torch.where(good.any(-1), best_any - best_good, torch.zeros_like(best_good))
 
 
 # ============================================================== checkpoints
@@ -536,28 +597,53 @@ def policy_state(net: Network, cfg: Config, counters: dict) -> dict:
             "model": net.state_dict(), "config": dataclasses.asdict(cfg), "counters": counters}
 
 
+# ============================================================== validation
+
+class Validation:
+    """The greedy policy (epsilon = 0, the evaluation's protocol) on fixed
+    instances made like the test sets but from their own seed: the learning
+    curve that chooses recipes. Test sets are never used for that."""
+
+    def __init__(self, cfg: Config):
+        self.max_steps = TESTSET_MAX_STEPS.get(cfg.val_size, 256)
+        self.sets = {n: generate_instances(cfg.val_size, n, cfg.val_instances, TESTSET_DENSITY,
+                                           cfg.val_seed) for n in cfg.val_agents}
+
+    def columns(self) -> list:
+        return [f"val{n}_{k}" for n in self.sets for k in ("success", "steps")]
+
+    def __call__(self, net: Network) -> dict:
+        row = {}
+        for n, (maps, starts, goals) in self.sets.items():
+            steps, solved = evaluate.run_instances(maps, starts, goals, net, self.max_steps)
+            row[f"val{n}_success"], row[f"val{n}_steps"] = solved.mean(), steps.mean()
+        return row
+
+
 # ============================================================== logging
 
 COLUMNS = ["update", "env_steps", "agent_steps", "episodes", "wall_s", "updates_per_s",
-           "env_steps_per_s", "loss", "q", "lr", "success", "raw_return", "shaped_return",
-           "episode_len", "settings", "largest", "setting_success"]
+           "env_steps_per_s", "loss", "prior_loss", "q", "lr", "success", "raw_return",
+           "shaped_return", "episode_len", "settings", "largest", "setting_success", "val_s"]
+"""`success` and the returns are the exploring actors' episodes on curriculum
+settings; the validation columns (val<n>_success, val<n>_steps) follow these."""
 
 
 class Log:
     """One aligned line per interval on stdout, the same row in log.csv."""
 
     WIDTHS = dict(update=7, env_steps=9, agent_steps=10, episodes=8, wall_s=7, updates_per_s=6,
-                  env_steps_per_s=7, loss=8, q=7, lr=7, success=7, raw_return=8,
+                  env_steps_per_s=7, loss=8, prior_loss=7, q=7, lr=7, success=7, raw_return=8,
                   shaped_return=8, episode_len=6, settings=4, largest=7)
     LABELS = dict(agent_steps="ag_steps", updates_per_s="upd/s", env_steps_per_s="steps/s",
-                  raw_return="raw_ret", shaped_return="shp_ret", episode_len="ep_len",
-                  settings="sets")
+                  success="act_suc", raw_return="raw_ret", shaped_return="shp_ret",
+                  episode_len="ep_len", settings="sets", prior_loss="prior")
 
-    def __init__(self, path: Path, write_header: bool):
-        self.path = path
+    def __init__(self, path: Path, columns: list, write_header: bool):
+        self.path, self.columns = path, columns
         if write_header:
             with open(path, "w", newline="") as f:
-                csv.writer(f).writerow(COLUMNS)
+                csv.writer(f).writerow(columns)
         self.printed = False
 
     def line(self, row: dict) -> str:
@@ -569,45 +655,66 @@ class Log:
 
     def write(self, row: dict, echo=print):
         with open(self.path, "a", newline="") as f:
-            csv.writer(f).writerow([row[k] for k in COLUMNS])
+            csv.writer(f).writerow([row.get(k, "") for k in self.columns])
         if not self.printed:
             echo(" ".join(self.LABELS.get(k, k).rjust(w) for k, w in self.WIDTHS.items())
-                 + "  success per setting (agents x size: last 200 episodes)")
+                 + "  actors' success per setting (agents x size: last episodes)")
             self.printed = True
         echo(self.line(row) + "  " + row["setting_success"])
+        val = [k for k in self.columns if k.startswith("val") and k.endswith("_success")
+               and k in row]
+        if val:
+            echo(" " * 8 + "validation, greedy policy: " + "  ".join(
+                f"{k[3:-8]} agents {row[k]:.2f} ({row[k[:-7] + 'steps']:.0f} steps)"
+                for k in val) + f"  [{row['val_s']:.0f} s]")
 
 
 def read_log(path) -> dict:
-    """log.csv as {column: np.ndarray} (setting_success kept as strings)."""
+    """log.csv as {column: np.ndarray}: numbers as floats (nan where a row
+    has none, e.g. validation between two evaluations), text as strings."""
     with open(path) as f:
-        rows = list(csv.DictReader(f))
+        reader = csv.DictReader(f)
+        rows, names = list(reader), reader.fieldnames or []
     out = {}
-    for k in COLUMNS:
+    for k in names:
         vals = [r[k] for r in rows]
         try:
-            out[k] = np.array(vals, dtype=float)
+            out[k] = np.array([v if v != "" else "nan" for v in vals], dtype=float)
         except ValueError:
             out[k] = np.array(vals)
     return out
 
 
-def plot_log(path, out_png) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+def plot_log(path, out_png=None):
+    """The run's curves from its log.csv: losses; the validation success
+    (greedy policy, fixed instances) against updates and against wall time,
+    with the exploring actors' success on their curriculum settings dashed.
+    Returns the matplotlib Figure (shown inline in a notebook); saved when
+    `out_png` is given. No pyplot, so the caller's backend is left alone."""
+    from matplotlib.figure import Figure
 
     log = read_log(path)
-    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 3.8))
-    a.plot(log["update"], log["loss"], lw=1)
-    a.set(xlabel="update", ylabel="TD loss (Huber)", yscale="log", title="loss")
-    b.plot(log["update"], log["success"], lw=1, label="success (episodes in interval)")
-    b.set(xlabel="update", ylabel="success", ylim=(0, 1.02), title="curriculum")
-    b2 = b.twinx()
-    b2.step(log["update"], log["settings"], color="tab:orange", lw=1, where="post")
-    b2.set_ylabel("unlocked settings", color="tab:orange")
-    fig.tight_layout()
-    fig.savefig(out_png, dpi=110)
-    plt.close(fig)
+    fig = Figure(figsize=(14, 3.8), layout="tight")
+    a, b, c = fig.subplots(1, 3)
+    a.plot(log["update"], log["loss"], lw=1, label="total")
+    if np.nansum(log.get("prior_loss", [0])) > 0:
+        a.plot(log["update"], log["prior_loss"], lw=1, label="margin (prior)")
+    a.set(xlabel="update", ylabel="loss", yscale="log", title="training loss")
+    a.legend(fontsize=8)
+    b.plot(log["update"], log["success"], "k--", lw=0.8, label="actors (curriculum)")
+    vals = [k for k in log if k.startswith("val") and k.endswith("_success")]
+    for k in vals:
+        has = np.isfinite(log[k])
+        b.plot(log["update"][has], log[k][has], "o-", ms=3, label=f"{k[3:-8]} agents")
+        c.plot(log["wall_s"][has] / 60, log[k][has], "o-", ms=3, label=f"{k[3:-8]} agents")
+    b.set(xlabel="update", ylabel="success", ylim=(-0.02, 1.02),
+          title="validation success (greedy policy)")
+    c.set(xlabel="wall time (min)", ylabel="success", ylim=(-0.02, 1.02),
+          title="validation success against time")
+    b.legend(fontsize=8)
+    if out_png is not None:
+        fig.savefig(out_png, dpi=110)
+    return fig
 
 
 # ============================================================== the loop
@@ -673,7 +780,9 @@ def train(cfg: Config | None = None, out=None, progress: bool = True, echo=None,
         with open(out / "log.csv", "w", newline="") as f:
             csv.writer(f).writerows(rows[:1] + [r for r in rows[1:]
                                                 if int(r[0]) <= learner.updates])
-    log = Log(out / "log.csv", write_header=state is None)
+    validation = Validation(cfg) if cfg.eval_every else None
+    log = Log(out / "log.csv", COLUMNS + (validation.columns() if validation else []),
+              write_header=state is None)
     say = echo or (tqdm.write if progress else print)
     if state is not None:
         say(f"resumed {out} at update {learner.updates}")
@@ -709,8 +818,17 @@ def train(cfg: Config | None = None, out=None, progress: bool = True, echo=None,
         bar.update(1)
         if learner.updates % cfg.log_every == 0 or learner.updates == cfg.updates:
             row = summarize(interval, learner, curriculum, counters)
+            if validation and (learner.updates % cfg.eval_every == 0
+                               or learner.updates == cfg.updates):
+                t0 = time.perf_counter()
+                row.update(validation(net))
+                row["val_s"] = time.perf_counter() - t0
+                counters["wall_s"] = wall_at_start + time.perf_counter() - started
+                row["wall_s"] = round(counters["wall_s"], 1)
             log.write(row, echo=say)
-            bar.set_postfix(success=f"{row['success']:.2f}", largest=row["largest"])
+            bar.set_postfix(success=f"{row['success']:.2f}", largest=row["largest"],
+                            **{k[:-8]: f"{v:.2f}" for k, v in row.items()
+                               if k.startswith("val") and k.endswith("_success")})
             interval = dict(t=time.perf_counter(), env_steps=counters["env_steps"],
                             updates=learner.updates, metrics=[], episodes=[])
         if learner.updates % cfg.checkpoint_every == 0:
@@ -735,7 +853,8 @@ def summarize(interval: dict, learner: Learner, curriculum: Curriculum, counters
                 wall_s=round(counters["wall_s"], 1),
                 updates_per_s=(learner.updates - interval["updates"]) / dt,
                 env_steps_per_s=(counters["env_steps"] - interval["env_steps"]) / dt,
-                loss=mean([x["loss"] for x in m]), q=mean([x["q"] for x in m]),
+                loss=mean([x["loss"] for x in m]), prior_loss=mean([x["prior"] for x in m]),
+                q=mean([x["q"] for x in m]),
                 lr=learner.opt.param_groups[0]["lr"],
                 success=mean([e["success"] for e in eps]),
                 raw_return=mean([e["raw_return"] for e in eps]),
@@ -777,8 +896,9 @@ def parse_args(argv=None):
             parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=None,
                                 help=help_)
         elif f.type in ("tuple", tuple):
+            item = type(f.default[0])
             parser.add_argument(flag, default=None, help=help_ + " (comma-separated)",
-                                type=lambda s: tuple(float(x) for x in s.split(",")))
+                                type=lambda s, item=item: tuple(item(x) for x in s.split(",")))
         else:
             kind = {"int": int, "float": float, "str": str}[str(f.type)]
             parser.add_argument(flag, type=kind, default=None, help=help_)

@@ -184,3 +184,66 @@ def test_collate_offsets_beyond_int8():
     for a, z in zip(cols[:-1], cols[1:]):                     # nobody listens across chunks
         block = b["comm"][:, a:z]
         assert ((block == -1) | ((block >= a) & (block < z))).all()
+
+
+# ---------------------------------------------------------------- prior and validation
+
+def test_margin_loss_asks_the_approved_moves_to_lead():
+    q = torch.tensor([[0.0, 1.0, 0.5, 0.0, 0.0],
+                      [0.0, 1.0, 0.5, 0.0, 0.0],
+                      [0.0, 1.0, 0.5, 0.0, 0.0]])
+    approved = torch.tensor([0b00010, 0b00100, 0], dtype=torch.uint8)   # up; down; no label
+    loss = T.margin_loss(q, approved, margin=0.8)
+    # up leads by 0.5 < 0.8: 0.3 short; down trails up by 0.5: 0.5 + 0.8; unlabelled: 0
+    np.testing.assert_allclose(loss.numpy(), [0.3, 1.3, 0.0], atol=1e-6)
+    both = torch.tensor([0b00110], dtype=torch.uint8)                    # up or down
+    assert T.margin_loss(q[:1], both, 0.8).item() == 0.0            # up leads the rest by 1.0
+    q[0, 3] = 0.9                                                      # left: 0.9 + 0.8 - 1.0
+    assert T.margin_loss(q[:1], both, 0.8).item() == pytest.approx(0.7)
+
+
+def test_greedy_mask_marks_every_shortening_move():
+    env = E.GridEnv(np.zeros((3, 3), bool), [[1, 1], [0, 0]], [[1, 1], [2, 2]])
+    # agent 0 on its goal: stay (bit 0); agent 1: down or right (bits 2 and 4)
+    assert evaluate.greedy_mask(env.observe()).tolist() == [0b00001, 0b10100]
+
+
+def test_pibt_moves_never_collide_and_clear_a_corridor():
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        env = E.GridEnv.random(12, 8, 0.25, seed=rng)
+        planner = evaluate.PIBT(env)
+        for _ in range(40):
+            _, _, done, _, info = env.step(planner())
+            assert not info["collided"].any()
+            if done:
+                break
+    # agent 0 must pass agent 1, which sits on its goal in a dead-end corridor
+    grid = np.ones((3, 4), bool)
+    grid[1, :] = False
+    grid[0, 0] = grid[2, 0] = False
+    env = E.GridEnv(grid, [[1, 3], [1, 1]], [[1, 0], [1, 1]], max_steps=20)
+    planner = evaluate.PIBT(env)
+    while not env.done:
+        env.step(planner())
+    assert (env.positions == env.goals).all()
+
+
+def test_training_logs_a_validation_curve(tmp_path):
+    cfg = tiny(updates=8, eval_every=4, val_agents=(1, 2), val_size=10, val_instances=3,
+               prior="pibt")
+    run = T.train(cfg, out=tmp_path / "run", progress=False, echo=lambda s: None)
+    log = T.read_log(run["out"] / "log.csv")
+    assert log["update"].tolist() == [2, 4, 6, 8]
+    for n in (1, 2):
+        ok = np.isfinite(log[f"val{n}_success"])
+        assert ok.tolist() == [False, True, False, True]
+        assert ((0 <= log[f"val{n}_success"][ok]) & (log[f"val{n}_success"][ok] <= 1)).all()
+        assert (log[f"val{n}_steps"][ok] <= 256).all()
+    assert (log["prior_loss"] > 0).all()
+    assert (run["out"] / "curves.png").is_file()
+    # the same instances every time, and not the test sets'
+    a, b = T.Validation(cfg), T.Validation(cfg)
+    np.testing.assert_array_equal(a.sets[2][0], b.sets[2][0])
+    test_maps = E.generate_instances(10, 2, 3, E.TESTSET_DENSITY, E.TESTSET_SEED)[0]
+    assert not np.array_equal(a.sets[2][0], test_maps)

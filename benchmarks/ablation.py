@@ -1,0 +1,118 @@
+"""The trainer ablation: short runs from the `cpu` preset, one lever at a time.
+
+    python benchmarks/ablation.py list                  # the runs and their flags
+    python benchmarks/ablation.py run NAME [NAME ...]   # train them, one after another
+    python benchmarks/ablation.py table                 # results/ablation.csv + a markdown table
+
+Every run: seed 0, 1 thread (two runs side by side use both cores), the same
+validation instances (greedy policy, 40x40, 1/4/8/16 agents, 50 each, seed
+777, never the test sets). Each run's log.csv is copied to
+results/ablation/NAME.csv, so the table survives the git-ignored runs/.
+"""
+from __future__ import annotations
+
+import csv
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+import train as T  # noqa: E402
+
+SHORT = ["--updates", "500", "--eval-every", "100", "--log-every", "25", "--threads", "1"]
+RUNS = {
+    # name: (lever, value, flags on top of SHORT)
+    "base": ("none (cpu preset, pure RL)", "-", []),
+    "lr1e-3": ("learning rate", "1e-3 constant", ["--lr", "1e-3", "--lr-milestones", "1,1"]),
+    "greedy": ("prior", "greedy, weight 1 alone / 0.1 crowded",
+               ["--prior", "greedy", "--prior-crowded-weight", "0.1"]),
+    "greedy1": ("prior", "greedy, weight 1 everywhere", ["--prior", "greedy"]),
+    "pibt": ("prior", "PIBT, weight 1", ["--prior", "pibt"]),
+    "pibt-w0.3": ("prior weight", "PIBT, weight 0.3", ["--prior", "pibt", "--prior-weight", "0.3",
+                                                       "--prior-crowded-weight", "0.3"]),
+    "pibt-lr1e-3": ("prior + learning rate", "PIBT, lr 1e-3 constant",
+                    ["--prior", "pibt", "--lr", "1e-3", "--lr-milestones", "1,1"]),
+    "pibt-agents16": ("prior + curriculum", "PIBT, up to 16 agents",
+                      ["--prior", "pibt", "--max-agents", "16"]),
+    "pibt-start4x20": ("prior + curriculum", "PIBT, curriculum from 4 agents on 20x20",
+                       ["--prior", "pibt", "--start-agents", "4", "--start-size", "20"]),
+    "pibt-unlock0.8": ("prior + curriculum", "PIBT, unlock at 0.8 over 100 episodes",
+                       ["--prior", "pibt", "--unlock-success", "0.8", "--unlock-window", "100"]),
+    "pibt-mix10": ("prior + curriculum", "PIBT, no curriculum: 1-10 agents x 10-40 uniform",
+                   ["--prior", "pibt", "--no-curriculum"]),
+    "pibt-mix16": ("prior + curriculum", "PIBT, no curriculum: 1-16 agents x 10-40 uniform",
+                   ["--prior", "pibt", "--no-curriculum", "--max-agents", "16"]),
+    "pibt-fp32": ("prior + encoder precision", "PIBT, float32 encoder",
+                  ["--prior", "pibt", "--no-bf16-encoder"]),
+    "pibt-nstep5": ("prior + n-step", "PIBT, n = 5", ["--prior", "pibt", "--n-step", "5"]),
+}
+RESULTS = ROOT / "results" / "ablation"
+
+
+def run(name: str):
+    lever, value, flags = RUNS[name]
+    out = ROOT / "runs" / "ablation" / name
+    if out.exists():
+        shutil.rmtree(out)
+    cmd = [sys.executable, str(ROOT / "train.py"), *SHORT, *flags, "--out", str(out),
+           "--no-progress"]
+    print(" ".join(cmd[1:]), flush=True)
+    subprocess.run(cmd, check=True, cwd=ROOT, stdout=subprocess.DEVNULL)
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    shutil.copy(out / "log.csv", RESULTS / f"{name}.csv")
+
+
+def summary(name: str) -> dict:
+    lever, value, flags = RUNS[name]
+    log = T.read_log(RESULTS / f"{name}.csv")
+    vals = sorted((int(k[3:-8]) for k in log if k.startswith("val") and k.endswith("_success")))
+    evaluated = np.flatnonzero(np.isfinite(log[f"val{vals[0]}_success"]))
+    last, half = evaluated[-1], evaluated[len(evaluated) // 2 - 1]
+    row = dict(run=name, lever=lever, value=value, flags=" ".join(flags),
+               updates=int(log["update"][last]), minutes=round(log["wall_s"][last] / 60, 1),
+               updates_per_s=round(log["update"][last] / log["wall_s"][last], 2),
+               half_update=int(log["update"][half]))
+    for n in vals:
+        row[f"half_{n}"] = log[f"val{n}_success"][half]
+        row[f"end_{n}"] = log[f"val{n}_success"][last]
+        row[f"end_steps_{n}"] = log[f"val{n}_steps"][last]
+    return row
+
+
+def table():
+    rows = [summary(n) for n in RUNS if (RESULTS / f"{n}.csv").is_file()]
+    if not rows:
+        sys.exit("no ablation run yet: python benchmarks/ablation.py run base")
+    with open(ROOT / "results" / "ablation.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    vals = [k[4:] for k in rows[0] if k.startswith("end_") and not k.startswith("end_steps")]
+    head = " / ".join(vals)
+    print(f"| run | lever | value | success at update {rows[0]['half_update']} ({head} agents) "
+          f"| at update {rows[0]['updates']} | upd/s |")
+    print("|---|---|---|---|---|---|")
+    for r in rows:
+        pct = lambda key: " / ".join(f"{100 * r[f'{key}_{n}']:.0f}" for n in vals)  # noqa: E731
+        print(f"| {r['run']} | {r['lever']} | {r['value']} | {pct('half')} | {pct('end')} "
+              f"| {r['updates_per_s']} |")
+
+
+if __name__ == "__main__":
+    if len(sys.argv) < 2 or sys.argv[1] not in ("list", "run", "table"):
+        sys.exit(__doc__)
+    if sys.argv[1] == "list":
+        for name, (lever, value, flags) in RUNS.items():
+            print(f"{name:16} {lever:28} {value:40} {' '.join(flags)}")
+    elif sys.argv[1] == "run":
+        unknown = [n for n in sys.argv[2:] if n not in RUNS]
+        if unknown or len(sys.argv) < 3:
+            sys.exit(f"unknown or no run names {unknown}; see: python benchmarks/ablation.py list")
+        for name in sys.argv[2:]:
+            run(name)
+    else:
+        table()
