@@ -19,7 +19,7 @@ import functools
 
 import numpy as np
 
-from env import ACTIONS, GridEnv, _as_actions, _resolve, step_rewards
+from env import ACTIONS, GridEnv, _as_actions, _as_array, _as_int, _is_real, _resolve, step_rewards
 
 NUM_ACTIONS = len(ACTIONS)
 TERMS = ("none", "max", "average")
@@ -27,9 +27,26 @@ PAPER_ALPHA = 0.1675  # paper §V-A, found by the zero-order search of §IV-C
 MAX_EXACT_AGENTS = 6  # exact_term enumerates 5^(n-1) joint actions per agent
 
 
+def _as_alpha(alpha) -> float:
+    if not _is_real(alpha) or not 0 <= alpha <= 1:
+        raise ValueError(f"alpha must be a number in [0, 1], got {alpha!r}")
+    return float(alpha)
+
+
+def _as_agent(env: GridEnv, agent, name: str = "agent") -> int:
+    if isinstance(agent, bool) or not isinstance(agent, (int, np.integer)) \
+            or not 0 <= agent < env.num_agents:
+        raise ValueError(f"{name} = {agent!r} is not an agent index (0..{env.num_agents - 1})")
+    return int(agent)
+
+
 def neighbours(positions, radius: int = 2) -> np.ndarray:
     """(n, n) bool: Manhattan distance <= radius (paper §IV-C, d_n), no self."""
-    pos = np.asarray(positions)
+    pos = _as_array(positions, "positions")
+    if pos.ndim != 2 or pos.shape[1] != 2 or not np.issubdtype(pos.dtype, np.number):
+        raise ValueError(f"positions must be (n, 2) numbers, got shape {pos.shape} "
+                         f"of {pos.dtype}")
+    radius = _as_int(radius, "radius", 0)
     near = np.abs(pos[:, None] - pos[None]).sum(-1) <= radius
     np.fill_diagonal(near, False)
     return near
@@ -58,8 +75,9 @@ def _pair_rewards(env: GridEnv, i, j, actions_i) -> np.ndarray:
 
 def pair_rewards(env: GridEnv, i: int, j: int) -> np.ndarray:
     """(5, 5) r_j when only agents i and j act: row = i's action, column = j's."""
-    if i == j or not (0 <= i < env.num_agents and 0 <= j < env.num_agents):
-        raise ValueError(f"need two different agents in 0..{env.num_agents - 1}, got {i}, {j}")
+    i, j = _as_agent(env, i, "i"), _as_agent(env, j, "j")
+    if i == j:
+        raise ValueError(f"need two different agents, got i = j = {i}")
     actions_i = np.arange(NUM_ACTIONS)[None]
     return _pair_rewards(env, np.array([i]), np.array([j]), actions_i)[0]
 
@@ -67,13 +85,13 @@ def pair_rewards(env: GridEnv, i: int, j: int) -> np.ndarray:
 def max_neighbour_table(env: GridEnv, radius: int = 2) -> np.ndarray:
     """(n, 5) Eq. (5)'s term for every action each agent could take."""
     return _max_neighbour(env, np.broadcast_to(np.arange(NUM_ACTIONS), (env.num_agents, 5)),
-                          radius)
+                          _as_int(radius, "radius", 0))
 
 
 def max_neighbour_term(env: GridEnv, actions, radius: int = 2) -> np.ndarray:
     """(n,) Eq. (5): mean over neighbours j of max_aj r_j(a_i, a_j)."""
     actions = _as_actions(actions, (env.num_agents,))
-    return _max_neighbour(env, actions[:, None], radius)[:, 0]
+    return _max_neighbour(env, actions[:, None], _as_int(radius, "radius", 0))[:, 0]
 
 
 @functools.lru_cache
@@ -134,9 +152,13 @@ def average_term(rewards, positions, radius: int | None = None) -> np.ndarray:
     """(..., n) Eq. (2): mean of the other agents' actual rewards this step;
     with a radius, only neighbours (positions before the step), as CoPO.
     Leading axes of `rewards` are independent samples of the same state."""
-    rewards = np.asarray(rewards, dtype=float)
+    rewards = _as_floats(rewards, "rewards")
+    if rewards.ndim == 0:
+        raise ValueError("rewards must have an agent axis (..., n), got a scalar")
     n = rewards.shape[-1]
     mask = ~np.eye(n, dtype=bool) if radius is None else neighbours(positions, radius)
+    if len(mask) != n:
+        raise ValueError(f"{n} agents' rewards but {len(mask)} positions")
     count = mask.sum(1)
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(count > 0, rewards @ mask.T / count, np.nan)
@@ -144,8 +166,21 @@ def average_term(rewards, positions, radius: int | None = None) -> np.ndarray:
 
 def shape(rewards, term, alpha: float) -> np.ndarray:
     """Eq. (1): (1 - alpha) r + alpha term; unshaped where the term is nan."""
-    rewards, term = np.asarray(rewards, dtype=float), np.asarray(term, dtype=float)
+    rewards, term = _as_floats(rewards, "rewards"), _as_floats(term, "term")
+    if rewards.shape != term.shape:
+        raise ValueError(f"rewards {rewards.shape} and term {term.shape} differ in shape")
+    return _shape(rewards, term, _as_alpha(alpha))
+
+
+def _shape(rewards: np.ndarray, term: np.ndarray, alpha: float) -> np.ndarray:
     return np.where(np.isnan(term), rewards, (1 - alpha) * rewards + alpha * term)
+
+
+def _as_floats(values, what: str) -> np.ndarray:
+    values = _as_array(values, what)
+    if not (np.issubdtype(values.dtype, np.number) or values.dtype == bool):
+        raise ValueError(f"{what} must be numbers, got dtype {values.dtype}")
+    return values.astype(float)
 
 
 def term_spread(env: GridEnv, agent: int, action: int, samples: int = 64, *,
@@ -157,6 +192,11 @@ def term_spread(env: GridEnv, agent: int, action: int, samples: int = 64, *,
     `term="max"`: Eq. (5), `radius` None = d_n = 2. The state is not changed."""
     if term not in ("average", "max"):
         raise ValueError(f"term must be 'average' or 'max', got {term!r}")
+    agent = _as_agent(env, agent)
+    action = int(_as_actions(action, ()))
+    samples = _as_int(samples, "samples", 1)
+    if radius is not None:
+        radius = _as_int(radius, "radius", 0)
     rng = np.random.default_rng(rng)
     n = env.num_agents
     joint = rng.integers(0, NUM_ACTIONS, (samples, n))
@@ -183,15 +223,21 @@ class ShapedEnv:
 
     def __init__(self, env: GridEnv, term: str = "max", alpha: float = PAPER_ALPHA,
                  radius: int = 2, average_radius: int | None = None):
+        if not isinstance(env, GridEnv):
+            raise ValueError(f"ShapedEnv wraps a GridEnv, got {type(env).__name__}")
         if term not in TERMS:
             raise ValueError(f"term must be one of {TERMS}, got {term!r}")
-        if not 0 <= alpha <= 1:
-            raise ValueError(f"alpha must be in [0, 1], got {alpha}")
-        self.env, self.term, self.alpha = env, term, alpha
-        self.radius, self.average_radius = radius, average_radius
+        self.env, self.term, self.alpha = env, term, _as_alpha(alpha)
+        self.radius = _as_int(radius, "radius", 0)
+        self.average_radius = (None if average_radius is None
+                               else _as_int(average_radius, "average_radius", 0))
 
     def __getattr__(self, name):
-        return getattr(self.env, name)
+        try:  # absent while copy and pickle rebuild the object: no recursion
+            env = self.__dict__["env"]
+        except KeyError:
+            raise AttributeError(name) from None
+        return getattr(env, name)
 
     def reset(self):
         return self.env.reset()
@@ -206,4 +252,4 @@ class ShapedEnv:
         elif self.term == "none":
             term = np.full(len(raw), np.nan)
         info = dict(info, raw_rewards=raw, term=term)
-        return obs, shape(raw, term, self.alpha), terminated, truncated, info
+        return obs, _shape(raw, term, self.alpha), terminated, truncated, info

@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -46,12 +48,35 @@ class Rewards:
     finish: float = 3.0
     """every agent's reward on the step at which all stand on their goals"""
 
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if not _is_real(value) or not math.isfinite(value):
+                raise ValueError(f"Rewards.{f.name} must be a finite number, got {value!r}")
+
 
 # --------------------------------------------------------------------------
 # Validation helpers: bad input fails here, with a message, not deep in numpy.
 
+def _is_real(value) -> bool:
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+
+
+def _as_int(value, name: str, low: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+    return int(value)
+
+
+def _as_array(value, what: str) -> np.ndarray:
+    try:
+        return np.asarray(value)
+    except ValueError:
+        raise ValueError(f"{what} must be a rectangular array (rows of equal length)") from None
+
+
 def as_obstacles(obstacles) -> np.ndarray:
-    grid = np.asarray(obstacles)
+    grid = _as_array(obstacles, "obstacle map")
     if grid.ndim != 2 or grid.shape[0] < 1 or grid.shape[1] < 1:
         raise ValueError(f"obstacle map must be a non-empty 2-D array, got shape {grid.shape}")
     if grid.dtype != bool:
@@ -65,25 +90,40 @@ def _cell(rc) -> tuple:
     return tuple(int(v) for v in rc)
 
 
-def _as_cells(cells, grid: np.ndarray, what: str) -> np.ndarray:
-    cells = np.asarray(cells)
+def _as_cells(cells, grid: np.ndarray, what: str, unique: bool = True) -> np.ndarray:
+    cells = _as_array(cells, what)
     if cells.ndim != 2 or cells.shape[1] != 2 or len(cells) == 0:
         raise ValueError(f"{what} must have shape (n, 2) with n >= 1, got {cells.shape}")
+    return _check_cells(cells, grid, what, unique)
+
+
+def _check_cells(cells: np.ndarray, grid: np.ndarray, what: str, unique: bool = True):
+    """cells (..., n, 2) as int64, refused unless integer, on the grid, off the
+    obstacles and (`unique`) no two agents of one problem on the same cell."""
     if not np.issubdtype(cells.dtype, np.integer):
         raise ValueError(f"{what} must be integer (row, col) pairs, got dtype {cells.dtype}")
     cells = cells.astype(np.int64)
-    outside = ~((cells >= 0) & (cells < grid.shape)).all(1)
+
+    def at(index) -> str:
+        return f"{what}[{', '.join(str(int(i)) for i in index)}] = {_cell(cells[tuple(index)])}"
+
+    outside = ~((cells >= 0) & (cells < grid.shape)).all(-1)
     if outside.any():
-        i = int(np.flatnonzero(outside)[0])
-        raise ValueError(f"{what}[{i}] = {_cell(cells[i])} is off the {grid.shape} grid")
-    blocked = grid[cells[:, 0], cells[:, 1]]
+        raise ValueError(f"{at(np.argwhere(outside)[0])} is off the {grid.shape} grid")
+    blocked = grid[cells[..., 0], cells[..., 1]]
     if blocked.any():
-        i = int(np.flatnonzero(blocked)[0])
-        raise ValueError(f"{what}[{i}] = {_cell(cells[i])} is on an obstacle")
-    _, first, counts = np.unique(cells, axis=0, return_index=True, return_counts=True)
-    if (counts > 1).any():
-        i = int(first[counts > 1][0])
-        raise ValueError(f"two agents share the {what[:-1]} {_cell(cells[i])}")
+        raise ValueError(f"{at(np.argwhere(blocked)[0])} is on an obstacle")
+    if unique and cells.shape[-2] > 1:
+        key = cells[..., 0] * grid.shape[1] + cells[..., 1]
+        order = np.argsort(key, axis=-1, kind="stable")
+        ranked = np.take_along_axis(key, order, -1)
+        shared = ranked[..., 1:] == ranked[..., :-1]
+        if shared.any():
+            *problem, k = np.argwhere(shared)[0]
+            a, b = order[(*problem, k)], order[(*problem, k + 1)]
+            where = f" in problem {problem[0]}" if problem else ""
+            raise ValueError(f"agents {a} and {b} share the {what[:-1]} "
+                             f"{_cell(cells[(*problem, a)])}{where}")
     return cells
 
 
@@ -119,9 +159,10 @@ def step_positions(obstacles, positions, actions, conflict: str = "paper"):
     grid = as_obstacles(obstacles)
     if conflict not in CONFLICT_RULES:
         raise ValueError(f"conflict must be one of {CONFLICT_RULES}, got {conflict!r}")
-    pos = np.asarray(positions, dtype=np.int64)
+    pos = _as_array(positions, "positions")
     if pos.ndim not in (2, 3) or pos.shape[-1] != 2:
         raise ValueError(f"positions must have shape (n, 2) or (B, n, 2), got {pos.shape}")
+    pos = _check_cells(pos, grid, "positions")
     acts = _as_actions(actions, pos.shape[:-1])
     single = pos.ndim == 2
     if single:
@@ -223,7 +264,10 @@ def distance_maps(obstacles, goals) -> np.ndarray:
     obstacles and cut-off cells. One wavefront for all goals at once: each
     round expands every agent's frontier by one move."""
     grid = as_obstacles(obstacles)
-    goals = np.asarray(goals, dtype=np.int64)
+    return _distance_maps(grid, _as_cells(goals, grid, "goals", unique=False))
+
+
+def _distance_maps(grid: np.ndarray, goals: np.ndarray) -> np.ndarray:
     H, W = grid.shape
     n, cells = len(goals), H * W + 1                   # + 1: the sink cell
     table = _neighbour_table(grid)
@@ -287,9 +331,11 @@ class GridEnv:
                  obs_radius: int = 4, max_steps: int = 256, conflict: str = "paper"):
         if conflict not in CONFLICT_RULES:
             raise ValueError(f"conflict must be one of {CONFLICT_RULES}, got {conflict!r}")
-        if obs_radius < 0 or max_steps < 1:
-            raise ValueError("obs_radius must be >= 0 and max_steps >= 1")
-        self.obstacles = as_obstacles(obstacles)
+        if not isinstance(rewards, Rewards):
+            raise ValueError(f"rewards must be an env.Rewards, got {type(rewards).__name__}")
+        obs_radius = _as_int(obs_radius, "obs_radius", 0)
+        max_steps = _as_int(max_steps, "max_steps", 1)
+        self.obstacles = as_obstacles(obstacles).copy()  # the caller's later edits would be walls dist misses
         self.starts = _as_cells(starts, self.obstacles, "starts")
         self.goals = _as_cells(goals, self.obstacles, "goals")
         if len(self.starts) != len(self.goals):
@@ -298,7 +344,7 @@ class GridEnv:
         self.rewards, self.obs_radius = rewards, obs_radius
         self.max_steps, self.conflict = max_steps, conflict
 
-        self.dist = distance_maps(self.obstacles, self.goals)
+        self.dist = _distance_maps(self.obstacles, self.goals)
         agent = np.arange(self.num_agents)
         cut_off = self.dist[agent, self.starts[:, 0], self.starts[:, 1]] == UNREACHABLE
         if cut_off.any():
@@ -442,19 +488,41 @@ def save_instances(path, maps, starts, goals) -> None:
 def load_instances(path):
     """(maps (K, H, W) uint8, 1 = obstacle; starts, goals (K, n, 2) int16)."""
     try:
+        with open(path, "rb") as f:
+            is_zip = f.read(4) == b"PK\x03\x04"
+        if not is_zip:
+            raise ValueError("it is not a zip archive")
         data = np.load(path)
     except FileNotFoundError:
         raise
-    except Exception as err:  # a pickle, a truncated zip, random bytes ...
+    except Exception as err:  # a directory, a truncated zip ...
         raise ValueError(f"{path}: not a readable npz instance file ({err})") from err
-    if not isinstance(data, np.lib.npyio.NpzFile):
-        raise ValueError(f"{path}: expected an npz archive, got a single array")
     with data:
         missing = {"maps", "starts", "goals"} - set(data.files)
         if missing:
             raise ValueError(f"{path}: instance file lacks {sorted(missing)}")
-        maps, starts, goals = data["maps"], data["starts"], data["goals"]
+        maps, starts, goals = (_read_npz_array(data, k, path) for k in ("maps", "starts", "goals"))
     return _check_instances(maps, starts, goals, str(path))
+
+
+def _read_npz_array(data, name: str, path) -> np.ndarray:
+    """data[name], refused before allocation when its header claims more bytes
+    than the archive holds."""
+    fmt = np.lib.format
+    try:
+        names = data.zip.namelist()
+        info = data.zip.getinfo(name + ".npy" if name + ".npy" in names else name)
+        with data.zip.open(info) as f:
+            version = fmt.read_magic(f)
+            read = fmt.read_array_header_1_0 if version == (1, 0) else fmt.read_array_header_2_0
+            shape, _, dtype = read(f)
+        claimed = math.prod(shape) * dtype.itemsize
+        if claimed > info.file_size:
+            raise ValueError(f"its header claims shape {shape} of {dtype} "
+                             f"({claimed / 2 ** 30:.3g} GiB) but it holds {info.file_size} bytes")
+        return data[name]
+    except (ValueError, OSError, EOFError, KeyError, MemoryError, zipfile.BadZipFile) as err:
+        raise ValueError(f"{path}: array {name!r} is unreadable ({err})") from err
 
 
 def _check_instances(maps, starts, goals, where: str):
@@ -462,6 +530,8 @@ def _check_instances(maps, starts, goals, where: str):
     if maps.ndim != 3:
         raise ValueError(f"{where}: maps must be (K, H, W), got shape {maps.shape}")
     K, H, W = maps.shape
+    if K == 0 or H == 0 or W == 0:
+        raise ValueError(f"{where}: holds no instances (maps of shape {maps.shape})")
     for name, cells in (("starts", starts), ("goals", goals)):
         if cells.ndim != 3 or cells.shape[0] != K or cells.shape[2] != 2:
             raise ValueError(f"{where}: {name} must be (K={K}, n, 2), got shape {cells.shape}")
@@ -471,6 +541,8 @@ def _check_instances(maps, starts, goals, where: str):
             raise ValueError(f"{where}: {name} has cells off the {H}x{W} grid")
     if starts.shape != goals.shape:
         raise ValueError(f"{where}: starts {starts.shape} and goals {goals.shape} differ")
+    if starts.shape[1] == 0:
+        raise ValueError(f"{where}: instances have no agents (starts of shape {starts.shape})")
     if not np.isin(maps, (0, 1)).all():
         raise ValueError(f"{where}: maps must be binary (0 free, 1 obstacle)")
     return maps.astype(np.uint8), starts.astype(np.int16), goals.astype(np.int16)
@@ -498,20 +570,32 @@ def parse_map(text: str):
     starts, letters a-j their goals (a = agent 0's). Returns (obstacles,
     starts, goals); a goal not drawn is None."""
     rows = [line.strip() for line in text.strip().splitlines()]
+    if not rows:
+        raise ValueError("the drawn map is empty")
     if len({len(r) for r in rows}) != 1:
         raise ValueError("every row of a drawn map must have the same length")
     grid = np.array([[ch == "#" for ch in row] for row in rows])
     starts, goals = {}, {}
     for r, row in enumerate(rows):
         for c, ch in enumerate(row):
-            if ch.isdigit():
-                starts[int(ch)] = (r, c)
+            if "0" <= ch <= "9":
+                drawn, agent = starts, int(ch)
             elif "a" <= ch <= "j":
-                goals[ord(ch) - ord("a")] = (r, c)
-            elif ch not in ".#":
+                drawn, agent = goals, ord(ch) - ord("a")
+            elif ch in ".#":
+                continue
+            else:
                 raise ValueError(f"unknown map character {ch!r} at row {r}, column {c}")
+            if agent in drawn:
+                raise ValueError(f"{ch!r} is drawn twice: at row {drawn[agent][0]}, column "
+                                 f"{drawn[agent][1]} and at row {r}, column {c}")
+            drawn[agent] = (r, c)
     if sorted(starts) != list(range(len(starts))):
         raise ValueError(f"agents must be numbered 0..n-1, got {sorted(starts)}")
+    orphans = sorted(set(goals) - set(starts))
+    if orphans:
+        raise ValueError(f"goal letter {chr(ord('a') + orphans[0])!r} has no start: "
+                         f"agent {orphans[0]} is not drawn")
     return grid, np.array([starts[i] for i in range(len(starts))]), \
         [goals.get(i) for i in range(len(starts))]
 
