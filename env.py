@@ -335,7 +335,8 @@ class GridEnv:
             raise ValueError(f"rewards must be an env.Rewards, got {type(rewards).__name__}")
         obs_radius = _as_int(obs_radius, "obs_radius", 0)
         max_steps = _as_int(max_steps, "max_steps", 1)
-        self.obstacles = as_obstacles(obstacles).copy()  # the caller's later edits would be walls dist misses
+        # A copy: the caller's later edits would be walls the distance maps do not know.
+        self.obstacles = as_obstacles(obstacles).copy()
         self.starts = _as_cells(starts, self.obstacles, "starts")
         self.goals = _as_cells(goals, self.obstacles, "goals")
         if len(self.starts) != len(self.goals):

@@ -40,9 +40,16 @@ def greedy_actions(obs: np.ndarray) -> np.ndarray:
     return np.where(shortens.any(1), 1 + shortens.argmax(1), 0)
 
 
-def make_envs(maps, starts, goals, max_steps: int, conflict: str = "paper") -> list:
-    return [E.GridEnv(m, s, g, max_steps=max_steps, conflict=conflict)
-            for m, s, g in zip(maps, starts, goals)]
+def make_envs(maps, starts, goals, max_steps: int, conflict: str = "paper",
+              where: str = "instances") -> list:
+    """One GridEnv per instance; a bad one is named: `where: instance k: ...`."""
+    envs = []
+    for k, (m, s, g) in enumerate(zip(maps, starts, goals)):
+        try:
+            envs.append(E.GridEnv(m, s, g, max_steps=max_steps, conflict=conflict))
+        except ValueError as err:
+            raise ValueError(f"{where}: instance {k}: {err}") from None
+    return envs
 
 
 def run_instances(maps, starts, goals, policy, max_steps: int, conflict: str = "paper",
@@ -101,14 +108,17 @@ def evaluate_file(path, policy, max_steps=None, conflict="paper", limit=None,
                   progress=False, instances=None) -> dict:
     """One row of the results table; `instances` = (maps, starts, goals)
     instead of reading `path` (which then only names the row)."""
-    maps, starts, goals = instances if instances is not None else E.load_instances(path)
-    if limit:
+    maps, starts, goals = (E.load_instances(path) if instances is None
+                           else E._check_instances(*instances, str(path)))
+    if limit is not None:
+        if isinstance(limit, bool) or not isinstance(limit, (int, np.integer)) or limit < 1:
+            raise ValueError(f"limit must be a number of instances >= 1, got {limit!r}")
         maps, starts, goals = maps[:limit], starts[:limit], goals[:limit]
     size = maps.shape[1]
     if max_steps is None:
         max_steps = E.TESTSET_MAX_STEPS.get(size, 256)
     t0 = time.perf_counter()
-    envs = make_envs(maps, starts, goals, max_steps, conflict)
+    envs = make_envs(maps, starts, goals, max_steps, conflict, where=str(path))
     bound = lower_bound(envs)
     steps, solved = run_envs(envs, policy, progress, desc=Path(path).name)
     return dict(file=str(path), size=size, agents=starts.shape[1], instances=len(maps),
@@ -126,6 +136,19 @@ def print_table(rows, title):
               f"{r['average_steps']:>11.2f}{r['lower_bound']:>11.2f}{r['seconds']:>8.1f}")
 
 
+def at_least(low: int):
+    """An argparse type: an integer >= low."""
+    def integer(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            value = None
+        if value is None or value < low:
+            raise argparse.ArgumentTypeError(f"must be an integer >= {low}, got {text!r}")
+        return value
+    return integer
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -136,22 +159,31 @@ def main(argv=None):
     p.add_argument("--instances", nargs="+", help="npz instance files (default: shipped sets)")
     p.add_argument("--sizes", nargs="+", type=int, default=[40], choices=[40, 80],
                    help="which shipped sets when --instances is not given [40]")
-    p.add_argument("--random", nargs=2, type=int, action="append", metavar=("SIZE", "AGENTS"),
+    p.add_argument("--random", nargs=2, type=at_least(1), action="append",
+                   metavar=("SIZE", "AGENTS"),
                    help="instead, 200 fresh instances of this size and agent count at density "
                         "0.3 (seeded by --seed); may be repeated")
-    p.add_argument("--seed", type=int, default=1, help="seed of --random instances [1]")
-    p.add_argument("--max-steps", type=int, help="step limit (default 256 on 40x40, 386 on 80x80)")
+    p.add_argument("--seed", type=at_least(0), default=1, help="seed of --random instances [1]")
+    p.add_argument("--max-steps", type=at_least(1),
+                   help="step limit (default 256 on 40x40, 386 on 80x80)")
     p.add_argument("--conflict", choices=E.CONFLICT_RULES, default="paper")
-    p.add_argument("--limit", type=int, help="only the first N instances of each file")
-    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--limit", type=at_least(1), help="only the first N instances of each file")
+    p.add_argument("--threads", type=at_least(1), default=2)
     p.add_argument("--json", help="write the results here")
     args = p.parse_args(argv)
+    for size, agents in args.random or []:
+        if 2 * agents > size * size:
+            p.error(f"--random {size} {agents}: {agents} agents need {2 * agents} cells for their "
+                    f"starts and goals, a {size}x{size} map has {size * size}")
+    if args.json:
+        out = Path(args.json)
+        if out.is_dir() or not out.parent.is_dir():
+            p.error(f"--json {out}: " + ("is a folder" if out.is_dir() else
+                                         f"its folder {out.parent} does not exist"))
     torch.set_num_threads(args.threads)
 
     if args.random:
-        jobs = [(f"random_{s}x{s}_{n}agents_seed{args.seed}",
-                 E.generate_instances(s, n, E.TESTSET_SIZE, E.TESTSET_DENSITY, args.seed))
-                for s, n in args.random]
+        jobs = [(f"random_{s}x{s}_{n}agents_seed{args.seed}", (s, n)) for s, n in args.random]
     else:
         jobs = [(path, None) for path in args.instances or
                 [E.testset_path(s, n) for s in args.sizes for n in E.TESTSET_AGENTS[s]]]
@@ -161,19 +193,24 @@ def main(argv=None):
         from train import load_policy
         try:
             policy, cfg = load_policy(args.checkpoint)
-        except (ValueError, FileNotFoundError) as err:
+        except (ValueError, OSError) as err:
             sys.exit(f"error: {err}")
         title = f"{args.checkpoint} (term={cfg.term}, alpha={cfg.alpha:g}, preset={cfg.preset})"
     rows = []
-    for path, instances in jobs:
+    for path, random in jobs:
         try:
+            instances = None if random is None else E.generate_instances(
+                *random, E.TESTSET_SIZE, E.TESTSET_DENSITY, args.seed)
             rows.append(evaluate_file(path, policy, args.max_steps, args.conflict, args.limit,
                                       progress=sys.stderr.isatty(), instances=instances))
-        except (ValueError, FileNotFoundError) as err:
+        except (ValueError, OSError) as err:
             sys.exit(f"error: {err}")
     print_table(rows, title)
     if args.json:
-        Path(args.json).write_text(json.dumps(dict(policy=title, results=rows), indent=1))
+        try:
+            Path(args.json).write_text(json.dumps(dict(policy=title, results=rows), indent=1))
+        except OSError as err:
+            sys.exit(f"error: cannot write --json {args.json} ({err.strerror or err})")
 
 
 if __name__ == "__main__":

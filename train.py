@@ -16,11 +16,16 @@ from __future__ import annotations
 
 import argparse
 import collections
+import contextlib
 import csv
 import dataclasses
+import io
 import json
 import math
+import operator
 import os
+import pickle
+import re
 import sys
 import time
 from pathlib import Path
@@ -31,7 +36,7 @@ from torch.nn import functional as F
 from tqdm import tqdm
 
 import cors
-from env import GridEnv, Rewards, random_instance
+from env import CONFLICT_RULES, GridEnv, Rewards, _is_real, random_instance
 from model import ModelConfig, Network, comm_neighbours
 
 CHECKPOINT_FORMAT = "cors-checkpoint-1"
@@ -122,15 +127,72 @@ class Config:
                            bf16_encoder=self.bf16_encoder)
 
     def check(self) -> "Config":
-        if self.term not in cors.TERMS:
-            raise ValueError(f"--term must be one of {cors.TERMS}, got {self.term!r}")
-        if not 0 <= self.alpha <= 1:
-            raise ValueError(f"--alpha must be in [0, 1], got {self.alpha}")
-        if not (1 <= self.start_agents <= self.max_agents and 2 <= self.start_size <= self.max_size):
-            raise ValueError("need 1 <= start_agents <= max_agents and 2 <= start_size <= max_size")
-        if self.num_envs < 1 or self.batch_size < 1 or self.updates < 0:
-            raise ValueError("num_envs and batch_size must be >= 1, updates >= 0")
+        """Every field against its type and its CONFIG_RULES entry, then the
+        fields that bound each other."""
+        for f in dataclasses.fields(self):
+            value, flag = getattr(self, f.name), "--" + f.name.replace("_", "-")
+            is_type, type_name = _FIELD_TYPES.get(str(f.type), (lambda v: True, ""))
+            if not is_type(value):
+                raise ValueError(f"{flag} must be {type_name}, got {value!r}")
+            rule = CONFIG_RULES.get(f.name)
+            ok, wanted = _allowed(rule, value) if rule is not None else (True, "")
+            if not ok:
+                raise ValueError(f"{flag} must be {wanted}, got {value!r}")
+        if self.start_agents > self.max_agents or self.start_size > self.max_size:
+            raise ValueError("need start_agents <= max_agents and start_size <= max_size")
+        if self.learning_starts > self.buffer_agent_steps:
+            raise ValueError(f"--learning-starts {self.learning_starts} is more than the buffer "
+                             f"holds (--buffer-agent-steps {self.buffer_agent_steps}): "
+                             "training would never start")
         return self
+
+
+# What each field may be: an interval ("[0, 1]", "(0, 1]", ">= 1", "> 0"), a
+# tuple of choices, or (test, description). A new field adds its line here.
+CONFIG_RULES = {
+    "preset": (lambda v: v in PRESETS, "a preset name"),
+    "seed": ">= 0", "term": cors.TERMS, "alpha": "[0, 1]", "conflict": CONFLICT_RULES,
+    "channels": ">= 1", "hidden": ">= 1",
+    "start_agents": ">= 1", "start_size": ">= 2", "max_agents": ">= 1", "max_size": ">= 2",
+    "size_step": ">= 1", "unlock_success": "(0, 1]", "unlock_window": ">= 1",
+    "density": (lambda v: v < 0 or v <= 0.5, "< 0 (DHC's random density) or in [0, 0.5]"),
+    "episode_steps": ">= 1", "num_envs": ">= 1", "agent_steps_per_update": ">= 1",
+    "buffer_agent_steps": ">= 1", "learning_starts": ">= 1", "seq_len": ">= 1",
+    "burn_in": ">= 0", "n_step": ">= 1", "gamma": "(0, 1]",
+    "prio_alpha": "[0, 1]", "prio_beta": "[0, 1]", "prio_eta": "[0, 1]",
+    "batch_size": ">= 1", "lr": "> 0",
+    "lr_milestones": (lambda v: all(0 <= x <= 1 for x in v) and list(v) == sorted(set(v)),
+                      "increasing fractions in [0, 1]"),
+    "grad_clip": "> 0", "target_every": ">= 1", "updates": ">= 0", "log_every": ">= 1",
+    "checkpoint_every": ">= 1", "threads": ">= 1",
+    "device": (lambda v: re.fullmatch(r"cpu|auto|cuda(:\d+)?", v) is not None,
+               "cpu, cuda, cuda:N or auto"),
+}
+
+_FIELD_TYPES = {
+    "int": (lambda v: isinstance(v, (int, np.integer)) and not isinstance(v, bool), "an integer"),
+    "float": (lambda v: _is_real(v) and math.isfinite(v), "a finite number"),
+    "bool": (lambda v: isinstance(v, bool), "true or false"),
+    "str": (lambda v: isinstance(v, str), "a string"),
+    "tuple": (lambda v: isinstance(v, tuple) and all(_is_real(x) and math.isfinite(x)
+                                                     for x in v), "a tuple of finite numbers"),
+}
+_COMPARE = {"[": operator.le, "(": operator.lt, "]": operator.le, ")": operator.lt,
+            ">=": operator.ge, ">": operator.gt}
+
+
+def _allowed(rule, value) -> tuple:
+    """(whether `value` passes `rule`, what the rule asks for)."""
+    if isinstance(rule, str) and rule[0] in "[(":
+        lo, hi = (float(x) for x in rule[1:-1].split(","))
+        return _COMPARE[rule[0]](lo, value) and _COMPARE[rule[-1]](value, hi), f"in {rule}"
+    if isinstance(rule, str):
+        op, bound = rule.split()
+        return _COMPARE[op](value, float(bound)), rule
+    if isinstance(rule[0], str):
+        return value in rule, f"one of {rule}"
+    test, wanted = rule
+    return bool(test(value)), wanted
 
 
 PRESETS = {
@@ -491,20 +553,53 @@ class Learner:
 # ============================================================== checkpoints
 
 def save_atomic(obj, path: Path):
+    """torch.save through a .tmp file: a kill or a failed write leaves the
+    previous file intact and no .tmp behind."""
     tmp = path.with_name(path.name + ".tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)  # a kill mid-write leaves the previous file intact
+    try:
+        torch.save(obj, tmp)
+        os.replace(tmp, path)
+    except (OSError, RuntimeError) as err:
+        with contextlib.suppress(OSError):
+            tmp.unlink(missing_ok=True)
+        raise OSError(f"cannot write {path} ({_one_line(err)}); "
+                      "the previous file there, if any, is unchanged") from err
+
+
+def _one_line(err: Exception, limit: int = 240) -> str:
+    text = " ".join(str(err).split()) or type(err).__name__
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
+def _numpy_globals() -> list:
+    """The numpy names a checkpoint's arrays and rng state unpickle through:
+    ndarray and the numeric dtypes, none that can run code."""
+    try:
+        from numpy._core import multiarray
+    except ImportError:  # numpy 1.x
+        from numpy.core import multiarray
+    numeric = np.typecodes["AllInteger"] + np.typecodes["AllFloat"] + "?"
+    dtypes = {type(np.dtype(c)) for c in numeric}
+    return [multiarray._reconstruct, multiarray.scalar, np.ndarray, np.dtype, *dtypes]
 
 
 def load_checkpoint(path, expect_format: str = CHECKPOINT_FORMAT) -> dict:
-    """A checkpoint or policy file, with a clear error for anything else."""
+    """A checkpoint or policy file, with a clear error for anything else.
+    Loaded with weights_only=True: a file that would run code is refused."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no checkpoint at {path}")
     try:
-        state = torch.load(path, map_location="cpu", weights_only=False)
+        with torch.serialization.safe_globals(_numpy_globals()):
+            state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:
-        raise ValueError(f"{path} is corrupted or not a torch checkpoint ({err})") from err
+        unsafe = isinstance(err, pickle.UnpicklingError) and re.search(
+            r"GLOBAL (\S+) was not an allowed|but got <class '([^']+)'>", str(err))
+        if unsafe:
+            raise ValueError(f"{path} is refused: it asks to load {unsafe[1] or unsafe[2]}; only "
+                             "tensors, numeric numpy arrays and plain values are allowed") from None
+        raise ValueError(f"{path} is corrupted or not a torch checkpoint "
+                         f"({_one_line(err)})") from err
     formats = {expect_format} if expect_format else {CHECKPOINT_FORMAT, POLICY_FORMAT}
     if not isinstance(state, dict) or state.get("format") not in formats:
         raise ValueError(f"{path} is not a {' or '.join(sorted(formats))} file of this project")
@@ -514,16 +609,27 @@ def load_checkpoint(path, expect_format: str = CHECKPOINT_FORMAT) -> dict:
 def load_policy(path, device="cpu") -> tuple:
     """(Network in eval mode, its training Config) from policy.pt or checkpoint.pt."""
     state = load_checkpoint(path, expect_format=None)
-    cfg = Config(**_config_fields(state["config"]))
+    policy = state["format"] == POLICY_FORMAT
     try:
-        net = Network(ModelConfig(**state["model_config"]))
-        net.load_state_dict(state["model"] if "model" in state else state["learner"]["net"])
+        cfg = Config(**_config_fields(state["config"]))
+        weights = state["model"] if policy else state["learner"]["net"]
+        model_config = state["model_config"] if policy else dataclasses.asdict(cfg.model_config())
+    except KeyError as err:
+        raise ValueError(f"{path} lacks the entry {err}") from err
+    except TypeError as err:
+        raise ValueError(f"{path} has a malformed entry ({_one_line(err)})") from err
+    try:
+        net = Network(ModelConfig(**model_config))
+        net.load_state_dict(weights)
     except (TypeError, RuntimeError, KeyError) as err:
-        raise ValueError(f"{path}: its weights do not fit its own model config ({err})") from err
+        raise ValueError(f"{path}: its weights do not fit its own model config "
+                         f"({_one_line(err)})") from err
     return net.to(device).eval(), cfg
 
 
 def _config_fields(saved: dict) -> dict:
+    if not isinstance(saved, dict):
+        raise ValueError(f"a saved config must be a dict of fields, got {type(saved).__name__}")
     names = {f.name for f in dataclasses.fields(Config)}
     unknown = set(saved) - names
     if unknown:
@@ -577,6 +683,32 @@ class Log:
         echo(self.line(row) + "  " + row["setting_success"])
 
 
+def trim_log(path: Path, updates: int):
+    """Keep the rows of log.csv up to `updates` (a resumed run logs the rest
+    again), dropping a row torn by a kill mid-write."""
+    text = path.read_text() if path.is_file() else ""
+    rows = list(csv.reader(io.StringIO(text)))
+    if rows and not text.endswith("\n"):
+        rows.pop()
+    header = rows[0] if rows else COLUMNS
+    keep = [r for r in rows[1:] if len(r) == len(header) and r[0].isdigit()
+            and int(r[0]) <= updates]
+    with open(path, "w", newline="") as f:
+        csv.writer(f).writerows([header] + keep)
+
+
+RUN_FILES = ("config.json", "log.csv", "checkpoint.pt")
+
+
+def check_new_run_dir(out: Path):
+    """Refuse a folder that already holds a run: training there would
+    truncate its log and overwrite its checkpoint."""
+    found = [name for name in RUN_FILES if (out / name).exists()]
+    if found:
+        raise ValueError(f"{out} already holds a run ({', '.join(found)}); continue it with "
+                         f"--resume {out}, or choose another --out")
+
+
 def read_log(path) -> dict:
     """log.csv as {column: np.ndarray} (setting_success kept as strings)."""
     with open(path) as f:
@@ -619,8 +751,8 @@ def run_name(cfg: Config) -> str:
 def resolve_device(name: str) -> torch.device:
     if name == "auto":
         name = "cuda" if torch.cuda.is_available() else "cpu"
-    if name == "cuda" and not torch.cuda.is_available():
-        raise ValueError("--device cuda asked for, but torch sees no CUDA device")
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise ValueError(f"--device {name} asked for, but torch sees no CUDA device")
     return torch.device(name)
 
 
@@ -630,7 +762,11 @@ def resume(run_dir, updates: int | None = None, progress: bool = True, echo=None
     out = Path(run_dir)
     if not (out / "config.json").is_file():
         raise FileNotFoundError(f"{out} is not a run folder (no config.json)")
-    cfg = Config(**_config_fields(json.loads((out / "config.json").read_text())))
+    try:
+        saved = json.loads((out / "config.json").read_text())
+    except ValueError as err:
+        raise ValueError(f"{out / 'config.json'} is not valid JSON ({err})") from err
+    cfg = Config(**_config_fields(saved))
     state = load_checkpoint(out / "checkpoint.pt")
     saved = _config_fields(state["config"])
     diff = sorted(k for k, v in dataclasses.asdict(cfg).items()
@@ -667,12 +803,8 @@ def train(cfg: Config | None = None, out=None, progress: bool = True, echo=None,
         rng.bit_generator.state = state["numpy_rng"]
         torch.set_rng_state(state["torch_rng"])
     actors = Actors(cfg, net, curriculum, rng)
-    if state is not None:  # drop the rows logged after the checkpoint we resume from
-        with open(out / "log.csv") as f:
-            rows = list(csv.reader(f))
-        with open(out / "log.csv", "w", newline="") as f:
-            csv.writer(f).writerows(rows[:1] + [r for r in rows[1:]
-                                                if int(r[0]) <= learner.updates])
+    if state is not None:
+        trim_log(out / "log.csv", learner.updates)
     log = Log(out / "log.csv", write_header=state is None)
     say = echo or (tqdm.write if progress else print)
     if state is not None:
@@ -772,7 +904,7 @@ def parse_args(argv=None):
         default = PRESETS["cpu"].get(f.name, f.default)
         help_ = f"{docs.get(f.name, '')} [cpu preset: {default}]"
         if f.name == "preset":
-            parser.add_argument(flag, default="cpu", choices=sorted(PRESETS), help=help_)
+            parser.add_argument(flag, choices=sorted(PRESETS), help=help_)
         elif f.type in ("bool", bool):
             parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=None,
                                 help=help_)
@@ -785,8 +917,12 @@ def parse_args(argv=None):
     args = parser.parse_args(argv)
     overrides = {f.name: getattr(args, f.name) for f in dataclasses.fields(Config)
                  if f.name != "preset" and getattr(args, f.name) is not None}
-    if args.resume and set(overrides) - {"updates"}:
-        parser.error("--resume continues a run with its own config; only --updates may change")
+    if args.resume:
+        given = [k for k, v in vars(args).items() if k not in ("resume", "no_progress", "updates")
+                 and v is not None]
+        if given:
+            parser.error("--resume continues a run with its own config and folder; only --updates "
+                         f"may change (got {', '.join('--' + k.replace('_', '-') for k in given)})")
     return args, overrides
 
 
@@ -796,9 +932,11 @@ def main(argv=None):
         if args.resume:
             result = resume(args.resume, overrides.get("updates"), progress=not args.no_progress)
         else:
-            result = train(make_config(args.preset, **overrides), out=args.out,
-                           progress=not args.no_progress)
-    except (ValueError, FileNotFoundError) as err:
+            cfg = make_config(args.preset or "cpu", **overrides)
+            if args.out:
+                check_new_run_dir(Path(args.out))
+            result = train(cfg, out=args.out, progress=not args.no_progress)
+    except (ValueError, OSError) as err:
         sys.exit(f"error: {err}")
     c = result["counters"]
     print(f"done: {result['updates']} updates, {c['env_steps']} env steps, "
