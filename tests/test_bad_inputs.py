@@ -1,0 +1,247 @@
+"""Every bad input is a one-line error naming the problem, not a traceback or
+a silently wrong result; no file runs code when loaded (issue 11)."""
+import copy
+import dataclasses
+import io
+import pickle
+import re
+import shutil
+import zipfile
+
+import numpy as np
+import pytest
+import torch
+
+import cors as C
+import env as E
+import evaluate
+import train as T
+
+GRID = np.zeros((4, 4), bool)
+GRID[0, 3] = True
+
+
+def env2(**kwargs):
+    return E.GridEnv(GRID, [[0, 0], [1, 1]], [[2, 2], [3, 3]], **kwargs)
+
+
+NO_INSTANCES = (np.zeros((0, 4, 4)), np.zeros((0, 1, 2), int), np.zeros((0, 1, 2), int))
+
+API = [  # (id, call, message)
+    ("ragged map", lambda: E.GridEnv([[0, 0], [0]], [[0, 0]], [[1, 0]]), "rectangular"),
+    ("obs_radius 1.5", lambda: env2(obs_radius=1.5), "obs_radius must be an integer >= 0"),
+    ("max_steps nan", lambda: env2(max_steps=float("nan")), "max_steps must be an integer >= 1"),
+    ("max_steps '10'", lambda: env2(max_steps="10"), "max_steps must be an integer >= 1"),
+    ("Rewards nan", lambda: E.Rewards(collision=float("nan")),
+     "Rewards.collision must be a finite number"),
+    ("Rewards inf", lambda: E.Rewards(finish=float("inf")), "Rewards.finish"),
+    ("step off grid", lambda: E.step_positions(GRID, [[0, 0], [9, 9]], [0, 0]),
+     r"positions\[1\] = \(9, 9\) is off the \(4, 4\) grid"),
+    ("step on obstacle", lambda: E.step_positions(GRID, [[0, 3], [1, 1]], [0, 0]),
+     r"positions\[0\] = \(0, 3\) is on an obstacle"),
+    ("step duplicate", lambda: E.step_positions(GRID, [[1, 1], [1, 1]], [0, 0]),
+     r"agents 0 and 1 share the position \(1, 1\)"),
+    ("step float", lambda: E.step_positions(GRID, [[0.5, 0], [1, 1]], [0, 0]), "integer"),
+    ("step batch duplicate",
+     lambda: E.step_positions(GRID, [[[0, 0], [1, 1]], [[2, 2], [2, 2]]], [[0, 0], [0, 0]]),
+     "in problem 1"),
+    ("distance goal -1", lambda: E.distance_maps(GRID, [[-1, -1]]), r"\(-1, -1\) is off"),
+    ("distance goal 9", lambda: E.distance_maps(GRID, [[9, 9]]), r"\(9, 9\) is off"),
+    ("text goal without start", lambda: E.GridEnv.from_text("0.a\n..b"), "'b' has no start"),
+    ("text agent twice", lambda: E.GridEnv.from_text("0.a\n0.."), "'0' is drawn twice"),
+    ("shape alpha 2", lambda: C.shape([1.0], [0.0], 2), r"alpha must be a number in \[0, 1\]"),
+    ("shape alpha nan", lambda: C.shape([1.0], [0.0], float("nan")), "alpha must be"),
+    ("shape lengths", lambda: C.shape([1.0, 2.0], [0.0], 0.5), "differ in shape"),
+    ("average lengths", lambda: C.average_term([[1.0, 2, 3]], [[0, 0], [1, 1]], 2),
+     "3 agents' rewards but 2 positions"),
+    ("pair agent 0.5", lambda: C.pair_rewards(env2(), 0.5, 1), "i = 0.5 is not an agent index"),
+    ("pair same agent", lambda: C.pair_rewards(env2(), 1, 1), "two different agents"),
+    ("spread agent 5", lambda: C.term_spread(env2(), 5, 0), "agent = 5 is not an agent index"),
+    ("neighbours 1-D", lambda: C.neighbours([1, 2, 3]), r"positions must be \(n, 2\)"),
+    *[(f"max radius {r}", lambda r=r: C.max_neighbour_term(env2(), [0, 0], r),
+       "radius must be an integer >= 0") for r in (-1, 2.5, None)],
+    ("ShapedEnv radius -1", lambda: C.ShapedEnv(env2(), radius=-1), "radius must be"),
+    ("ShapedEnv alpha nan", lambda: C.ShapedEnv(env2(), alpha=float("nan")), "alpha must be"),
+    ("evaluate limit 0", lambda: evaluate.evaluate_file(E.testset_path(40, 4), "greedy", limit=0),
+     "limit must be"),
+    ("evaluate no instances",
+     lambda: evaluate.evaluate_file("none.npz", "greedy", instances=NO_INSTANCES), "no instances"),
+]
+
+
+@pytest.mark.parametrize("call, message", [c[1:] for c in API], ids=[c[0] for c in API])
+def test_api_refuses(call, message):
+    with pytest.raises(ValueError, match=message):
+        call()
+
+
+def test_grid_env_copies_the_map():
+    grid = np.zeros((3, 3), bool)
+    env = E.GridEnv(grid, [[0, 0]], [[2, 2]])
+    grid[1, :] = True
+    assert not env.obstacles.any()
+
+
+def test_shaped_env_copies_and_pickles():
+    shaped = C.ShapedEnv(env2())
+    for clone in (copy.deepcopy(shaped), pickle.loads(pickle.dumps(shaped))):
+        np.testing.assert_array_equal(clone.step([4, 2])[1], C.ShapedEnv(env2()).step([4, 2])[1])
+        assert clone.num_agents == 2
+
+
+def test_every_numeric_config_field_has_a_rule():
+    unruled = [f.name for f in dataclasses.fields(T.Config)
+               if f.type not in ("bool", bool) and f.name not in T.CONFIG_RULES]
+    assert unruled == []
+
+
+# ---------------------------------------------------------------- files
+
+class RunsCode:
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return exec, (f"open({self.marker!r}, 'w').write('ran')",)
+
+
+def npz_bytes(**entries) -> bytes:
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as z:
+        for name, data in entries.items():
+            z.writestr(name + ".npy", data)
+    return buf.getvalue()
+
+
+def npy_claiming(shape) -> bytes:
+    buf = io.BytesIO()
+    np.lib.format.write_array_header_1_0(buf, {"descr": "|u1", "fortran_order": False,
+                                               "shape": shape})
+    return buf.getvalue() + bytes(1000)
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    d = tmp_path_factory.mktemp("files")
+    run = T.train(T.make_config("smoke", updates=2, log_every=2, threads=1), out=d / "run",
+                  progress=False, echo=lambda s: None)["out"]
+    maps, starts, goals = E.generate_instances(8, 2, 3, 0.2, seed=0)
+    starts[1, 0] = np.argwhere(maps[1])[0]
+    np.savez(d / "bad_instance.npz", maps=maps, starts=starts, goals=goals)
+    np.savez(d / "empty.npz", maps=maps[:0], starts=starts[:0], goals=goals[:0])
+    ok = npy_claiming((3, 8, 8))
+    (d / "huge.npz").write_bytes(npz_bytes(maps=npy_claiming((200, 20000, 80000)),
+                                           starts=ok, goals=ok))
+    (d / "random.npz").write_bytes(np.random.default_rng(0).bytes(1024))
+    torch.save({"format": T.POLICY_FORMAT, "model": {}}, d / "no_config.pt")
+    crafted = {"format": T.CHECKPOINT_FORMAT, "config": {}, "x": RunsCode(d / "MARKER")}
+    torch.save({**crafted, "format": T.POLICY_FORMAT}, d / "crafted.pt")
+    (d / "crafted_run").mkdir()
+    shutil.copy(run / "config.json", d / "crafted_run")
+    torch.save(crafted, d / "crafted_run" / "checkpoint.pt")
+    (d / "old_run").mkdir()
+    (d / "old_run" / "log.csv").write_text("update\n")
+    return d
+
+
+def cli(main, argv, capsys) -> tuple:
+    """Runs main(argv), which must exit with an error: (its one line, stdout)."""
+    with pytest.raises(SystemExit) as done:
+        main(argv)
+    code, (out, err) = done.value.code, capsys.readouterr()
+    assert code not in (0, None)
+    line = code if isinstance(code, str) else err.strip().splitlines()[-1]
+    assert "Traceback" not in err and "\n" not in line
+    return line, out
+
+
+TEST_SET = str(E.testset_path(40, 4))
+EVALUATE = [  # (argv, message); {d} is the files fixture's folder
+    ("--limit 0", "--limit: must be an integer >= 1, got '0'"),
+    ("--limit -1", "--limit: must be an integer >= 1, got '-1'"),
+    ("--random 40 0", "--random: must be an integer >= 1, got '0'"),
+    ("--random 0 4", "--random: must be an integer >= 1, got '0'"),
+    ("--random 3 100", "100 agents need 200 cells"),
+    ("--threads 0", "--threads: must be an integer >= 1"),
+    ("--policy greedy --json {d}/missing/out.json", "its folder .*missing does not exist"),
+    ("--checkpoint {d}/no_config.pt", "no_config.pt lacks the entry 'config'"),
+    ("--checkpoint {d}/crafted.pt", "crafted.pt is refused: it asks to load exec"),
+    ("--policy greedy --instances {d}/bad_instance.npz",
+     r"bad_instance.npz: instance 1: starts\[0\] = \(\d+, \d+\) is on an obstacle"),
+    ("--policy greedy --instances {d}/empty.npz", "empty.npz: holds no instances"),
+    ("--policy greedy --instances {d}/huge.npz", "'maps' is unreadable .*claims shape "
+     r"\(200, 20000, 80000\) .* but it holds \d+ bytes"),
+    ("--policy greedy --instances {d}/random.npz", "random.npz: .*not a zip archive"),
+]
+TRAIN = [(f"--{flag}", f"--{flag.split()[0]} must be {wanted}") for flag, wanted in [
+    ("n-step 0", ">= 1"), ("grad-clip -1", "> 0"), ("gamma 2", r"in \(0, 1\]"),
+    ("hidden 0", ">= 1"), ("unlock-window 0", ">= 1"), ("target-every 0", ">= 1"),
+    ("log-every 0", ">= 1"), ("checkpoint-every 0", ">= 1"), ("burn-in -1", ">= 0"),
+    ("channels 0", ">= 1"), ("seq-len 0", ">= 1"), ("learning-starts 0", ">= 1"),
+    ("alpha nan", "a finite number"), ("lr nan", "a finite number"),
+    ("device foo", "cpu, cuda, cuda:N or auto"), ("threads 0", ">= 1"),
+    ("unlock-success 0", r"in \(0, 1\]"), ("prio-beta 2", r"in \[0, 1\]"),
+    ("density 0.7", "< 0"), ("lr-milestones 0.6,0.2", "increasing fractions"),
+]] + [
+    ("--learning-starts 30000 --buffer-agent-steps 20000", "training would never start"),
+    ("--resume {d}/run --preset cpu", r"only --updates may change \(got --preset\)"),
+    ("--resume {d}/run --out {d}/x", r"\(got --out\)"),
+    ("--out {d}/old_run", "old_run already holds a run .*log.csv.*--resume"),
+    ("--resume {d}/crafted_run", "checkpoint.pt is refused: it asks to load exec"),
+]
+
+
+@pytest.mark.parametrize("main, argv, message",
+                         [(evaluate.main, *c) for c in EVALUATE] + [(T.main, *c) for c in TRAIN],
+                         ids=[f"{m}: {c[0]}" for m, cases in (("evaluate", EVALUATE),
+                                                             ("train", TRAIN)) for c in cases])
+def test_cli_refuses(main, argv, message, files, capsys):
+    line, out = cli(main, argv.format(d=files).split(), capsys)
+    assert re.search(message, line), line
+    assert out == ""                                      # refused before any work
+    assert not (files / "MARKER").exists()
+
+
+def test_numeric_numpy_contents_load(tmp_path):
+    arrays = [np.zeros(3, dt) for dt in (np.uint8, np.int8, np.int16, np.int64, np.float16,
+                                         np.float32, np.float64, bool)]
+    torch.save({"format": T.CHECKPOINT_FORMAT, "arrays": arrays, "scalar": np.float64(2.5),
+                "rng": np.random.default_rng(0).bit_generator.state}, tmp_path / "c.pt")
+    state = T.load_checkpoint(tmp_path / "c.pt")
+    assert [a.dtype for a in state["arrays"]] == [a.dtype for a in arrays]
+    assert state["scalar"] == 2.5
+
+
+def test_evaluate_takes_a_checkpoint(files, capsys):
+    evaluate.main(["--checkpoint", str(files / "run" / "checkpoint.pt"), "--instances", TEST_SET,
+                   "--limit", "2", "--max-steps", "5", "--threads", "1"])
+    assert "40x40_4agents.npz" in capsys.readouterr().out
+
+
+def test_resume_drops_a_torn_log_row(files, tmp_path):
+    run = tmp_path / "run"
+    shutil.copytree(files / "run", run)
+    with open(run / "log.csv", "a") as f:
+        f.write("4,51")                                     # killed mid-row
+    T.resume(run, updates=3, progress=False, echo=lambda s: None)
+    assert T.read_log(run / "log.csv")["update"].tolist() == [2, 3]
+
+
+@pytest.mark.parametrize("error", [RuntimeError("PytorchStreamWriter failed writing file"),
+                                   PermissionError(13, "Permission denied")])
+def test_failed_checkpoint_write(files, tmp_path, monkeypatch, capsys, error):
+    path = tmp_path / "checkpoint.pt"
+    shutil.copy(files / "run" / "checkpoint.pt", path)
+    before = path.read_bytes()
+
+    def fail(obj, f):
+        open(f, "wb").write(b"partial")
+        raise error
+    monkeypatch.setattr(T.torch, "save", fail)
+    with pytest.raises(OSError, match=f"cannot write {path}"):
+        T.save_atomic({"x": 1}, path)
+    assert path.read_bytes() == before and [p.name for p in tmp_path.iterdir()] == [path.name]
+    line, _ = cli(T.main, ["--preset", "smoke", "--updates", "1", "--threads", "1", "--no-progress",
+                        "--out", str(tmp_path / "new")], capsys)
+    assert line.startswith(f"error: cannot write {tmp_path / 'new'}")
+    assert not list((tmp_path / "new").glob("*.tmp"))
