@@ -129,6 +129,10 @@ class Config:
     prior_crowded_weight: float = 1.0
     """... and where it sees another agent (there greedy is not optimal)"""
     prior_margin: float = 0.8
+    demo_envs: int = 0
+    """this many environments (the most exploring ones) follow the expert
+    instead of the network: demonstrations in the replay (DQfD); not counted
+    by the curriculum nor in the actors' success"""
     # -- validation: the greedy policy (epsilon = 0) on fixed fresh instances
     eval_every: int = 500
     """updates between two validations (and one at the end); 0: never"""
@@ -166,6 +170,9 @@ class Config:
             raise ValueError(f"--learning-starts {self.learning_starts} is more than the buffer "
                              f"holds (--buffer-agent-steps {self.buffer_agent_steps}): "
                              "training would never start")
+        if self.demo_envs and (self.prior == "none" or self.demo_envs >= self.num_envs):
+            raise ValueError(f"--demo-envs {self.demo_envs} needs a --prior to follow and "
+                             f"fewer than --num-envs ({self.num_envs}) environments")
         if self.eval_every and self.eval_every % self.log_every:
             raise ValueError(f"--eval-every ({self.eval_every}) must be a multiple of "
                              f"--log-every ({self.log_every})")
@@ -189,12 +196,12 @@ CONFIG_RULES = {
     "burn_in": ">= 0", "n_step": ">= 1", "gamma": "(0, 1]",
     "prio_alpha": "[0, 1]", "prio_beta": "[0, 1]", "prio_eta": "[0, 1]",
     "batch_size": ">= 1", "lr": "> 0",
-    "lr_milestones": (lambda v: all(0 <= x <= 1 for x in v) and list(v) == sorted(set(v)),
-                      "increasing fractions in [0, 1]"),
+    "lr_milestones": (lambda v: all(0 <= x <= 1 for x in v) and list(v) == sorted(v),
+                      "non-decreasing fractions in [0, 1]"),
     "grad_clip": "> 0", "target_every": ">= 1", "updates": ">= 0", "log_every": ">= 1",
     "checkpoint_every": ">= 1", "threads": ">= 1",
     "prior": PRIORS, "prior_weight": ">= 0", "prior_crowded_weight": ">= 0",
-    "prior_margin": ">= 0", "eval_every": ">= 0", "val_size": ">= 2", "val_instances": ">= 1",
+    "prior_margin": ">= 0", "demo_envs": ">= 0", "eval_every": ">= 0", "val_size": ">= 2", "val_instances": ">= 1",
     "val_seed": ">= 0",
     "val_agents": (lambda v: len(v) > 0 and all(int(x) == x >= 1 for x in v),
                    "agent counts >= 1, comma-separated"),
@@ -233,9 +240,12 @@ PRESETS = {
     "smoke": dict(channels=8, hidden=16, max_agents=3, max_size=15, num_envs=4,
                   agent_steps_per_update=64, buffer_agent_steps=20_000, learning_starts=300,
                   episode_steps=64, batch_size=8, seq_len=8, burn_in=2, updates=40,
-                  target_every=10, log_every=10, checkpoint_every=20, lr=1e-3),
-    # What `python train.py` runs: about 50 minutes on this 2-core CPU.
-    "cpu": dict(updates=6000),
+                  target_every=10, log_every=10, checkpoint_every=20, lr=1e-3,
+                  eval_every=20, val_agents=(1, 2), val_size=10, val_instances=5),
+    # What `python train.py` runs: about 50 minutes on this 2-core CPU. The
+    # recipe benchmarks/ablation.py chose (README "Training the CPU policy").
+    "cpu": dict(updates=6000, prior="pibt", demo_envs=4, curriculum=False, max_agents=16,
+                lr=1e-3, lr_milestones=(0.5, 0.8)),
     # The paper's sizes and schedule (§V), for a GPU.
     "paper": dict(channels=128, hidden=256, bf16_encoder=False, batch_size=192,
                   lr=1e-4, target_every=2000, updates=500_000, learning_starts=50_000,
@@ -437,6 +447,11 @@ class Replay:
 
 # ============================================================== actors
 
+def first_bit(bits: np.ndarray) -> np.ndarray:
+    """The lowest action whose bit is set in each uint8 bit set."""
+    return np.argmax((bits[:, None] >> np.arange(5)) & 1, axis=1)
+
+
 def epsilons(num_envs: int) -> np.ndarray:
     """DHC/Ape-X per-actor exploration: eps_k = 0.4^(1 + 7k/(K-1))."""
     k = np.arange(num_envs)
@@ -488,28 +503,30 @@ class Actors:
         finished, col = [], 0
         for k, s in enumerate(self.slots):
             env, n = s["env"], len(s["obs"])
-            explore = self.rng.random(n) < (1.0 if warm_up else self.eps[k])
-            actions = np.where(explore, self.rng.integers(0, 5, n), greedy[col:col + n])
             rec = s["record"]
-            rec["obs"].append(s["obs"])
-            rec["hidden"].append(s["hidden"])
-            rec["comm"].append(s["comm"])
-            rec["actions"].append(actions)
             if self.cfg.prior == "greedy":
                 rec["expert"].append(evaluate.greedy_mask(s["obs"]))
             elif self.cfg.prior == "pibt":
                 rec["expert"].append(np.left_shift(1, s["planner"]()).astype(np.uint8))
+            explore = self.rng.random(n) < (1.0 if warm_up else self.eps[k])
+            actions = np.where(explore, self.rng.integers(0, 5, n), greedy[col:col + n])
+            if k < self.cfg.demo_envs:        # a demonstration: the expert's first approved move
+                actions = first_bit(rec["expert"][-1])
+            rec["obs"].append(s["obs"])
+            rec["hidden"].append(s["hidden"])
+            rec["comm"].append(s["comm"])
+            rec["actions"].append(actions)
             obs, shaped, terminated, truncated, info = env.step(actions)
             rec["rewards"].append(shaped)
             rec["raw"].append(info["raw_rewards"])
             s["obs"], s["hidden"] = obs, new_hidden[col:col + n]
             col += n
             if terminated or truncated:
-                finished.append(self._finish(s, terminated, replay))
+                finished.append(self._finish(s, terminated, replay, demo=k < self.cfg.demo_envs))
                 self.slots[k] = self._new_episode()
         return len(greedy), finished
 
-    def _finish(self, s: dict, terminated: bool, replay: Replay) -> dict:
+    def _finish(self, s: dict, terminated: bool, replay: Replay, demo: bool) -> dict:
         cfg, rec = self.cfg, s["record"]
         near = comm_neighbours(s["env"].positions, self.net.config.comm_agents,
                                self.net.config.obs_radius)
@@ -523,8 +540,8 @@ class Actors:
             actions=np.stack(rec["actions"]).astype(np.int8), returns=returns,
             bootstrap=bootstrap, horizon=horizon, view_shape=obs.shape[2:],
             expert=np.stack(rec["expert"]) if rec["expert"] else None))
-        unlocked = self.curriculum.record(s["setting"], terminated)
-        return dict(setting=s["setting"], success=terminated, steps=len(rewards),
+        unlocked = [] if demo else self.curriculum.record(s["setting"], terminated)
+        return dict(setting=s["setting"], success=terminated, demo=demo, steps=len(rewards),
                     raw_return=float(np.stack(rec["raw"]).sum(0).mean()),
                     shaped_return=float(rewards.sum(0).mean()), unlocked=unlocked)
 
@@ -991,7 +1008,7 @@ def summarize(interval: dict, learner: Learner, curriculum: Curriculum, counters
                 loss=mean([x["loss"] for x in m]), prior_loss=mean([x["prior"] for x in m]),
                 q=mean([x["q"] for x in m]),
                 lr=learner.opt.param_groups[0]["lr"],
-                success=mean([e["success"] for e in eps]),
+                success=mean([e["success"] for e in eps if not e["demo"]]),
                 raw_return=mean([e["raw_return"] for e in eps]),
                 shaped_return=mean([e["shaped_return"] for e in eps]),
                 episode_len=mean([e["steps"] for e in eps]),

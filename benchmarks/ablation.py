@@ -1,4 +1,4 @@
-"""The trainer ablation: short runs from the `cpu` preset, one lever at a time.
+"""The trainer ablation: short runs from the former `cpu` preset, one lever at a time.
 
     python benchmarks/ablation.py list                  # the runs and their flags
     python benchmarks/ablation.py run NAME [NAME ...]   # train them, one after another
@@ -24,10 +24,14 @@ sys.path.insert(0, str(ROOT))
 import train as T  # noqa: E402
 
 SHORT = ["--updates", "500", "--eval-every", "100", "--log-every", "25", "--threads", "1"]
+# The `cpu` preset as it stood before this ablation (pure RL, DHC's curriculum
+# to 10 agents, lr 3e-4 halved at 20 % / 60 %); every run starts from it.
+BEFORE = ["--prior", "none", "--demo-envs", "0", "--curriculum", "--max-agents", "10",
+          "--lr", "3e-4", "--lr-milestones", "0.2,0.6"]
 RUNS = {
     # name: (lever, value, flags on top of SHORT)
-    "base": ("none (cpu preset, pure RL)", "-", []),
-    "lr1e-3": ("learning rate", "1e-3 constant", ["--lr", "1e-3", "--lr-milestones", "1,1"]),
+    "base": ("none (the cpu preset before, pure RL)", "-", []),
+    "lr1e-3": ("learning rate", "1e-3 constant", ["--lr", "1e-3", "--lr-milestones", "1"]),
     "greedy": ("prior", "greedy, weight 1 alone / 0.1 crowded",
                ["--prior", "greedy", "--prior-crowded-weight", "0.1"]),
     "greedy1": ("prior", "greedy, weight 1 everywhere", ["--prior", "greedy"]),
@@ -35,7 +39,7 @@ RUNS = {
     "pibt-w0.3": ("prior weight", "PIBT, weight 0.3", ["--prior", "pibt", "--prior-weight", "0.3",
                                                        "--prior-crowded-weight", "0.3"]),
     "pibt-lr1e-3": ("prior + learning rate", "PIBT, lr 1e-3 constant",
-                    ["--prior", "pibt", "--lr", "1e-3", "--lr-milestones", "1,1"]),
+                    ["--prior", "pibt", "--lr", "1e-3", "--lr-milestones", "1"]),
     "pibt-agents16": ("prior + curriculum", "PIBT, up to 16 agents",
                       ["--prior", "pibt", "--max-agents", "16"]),
     "pibt-start4x20": ("prior + curriculum", "PIBT, curriculum from 4 agents on 20x20",
@@ -46,6 +50,32 @@ RUNS = {
                    ["--prior", "pibt", "--no-curriculum"]),
     "pibt-mix16": ("prior + curriculum", "PIBT, no curriculum: 1-16 agents x 10-40 uniform",
                    ["--prior", "pibt", "--no-curriculum", "--max-agents", "16"]),
+    "pibt-mix16-lr1e-3": ("prior + mixture + learning rate", "PIBT, 1-16 agents, lr 1e-3 constant",
+                          ["--prior", "pibt", "--no-curriculum", "--max-agents", "16",
+                           "--lr", "1e-3", "--lr-milestones", "1"]),
+    "pibt-mix16-wide": ("prior + mixture + width", "PIBT, 1-16 agents, 64 channels / 128 hidden",
+                        ["--prior", "pibt", "--no-curriculum", "--max-agents", "16",
+                         "--channels", "64", "--hidden", "128"]),
+    "pibt-mix16-demo4": ("prior + mixture + demonstrations", "PIBT, 1-16 agents, lr 1e-3, 4 of 16 envs follow PIBT",
+                         ["--prior", "pibt", "--no-curriculum", "--max-agents", "16", "--demo-envs", "4",
+                          "--lr", "1e-3", "--lr-milestones", "1"]),
+    "pibt-mix16-lr1e-3-seed1": ("prior + mixture + learning rate", "as pibt-mix16-lr1e-3, seed 1",
+                                ["--prior", "pibt", "--no-curriculum", "--max-agents", "16",
+                                 "--lr", "1e-3", "--lr-milestones", "1", "--seed", "1"]),
+    "pibt-mix16-seed1": ("prior + mixture", "as pibt-mix16, seed 1",
+                         ["--prior", "pibt", "--no-curriculum", "--max-agents", "16", "--seed", "1"]),
+    "pibt-mix16-lr1e-3-crowd0.3": ("prior weight where others are in view",
+                                   "as pibt-mix16-lr1e-3, weight 0.3 where crowded",
+                                   ["--prior", "pibt", "--no-curriculum", "--max-agents", "16",
+                                    "--lr", "1e-3", "--lr-milestones", "1",
+                                    "--prior-crowded-weight", "0.3"]),
+    "pibt-mix16-demo8": ("prior + mixture + demonstrations", "as pibt-mix16-demo4, 8 of 16 envs follow PIBT",
+                         ["--prior", "pibt", "--no-curriculum", "--max-agents", "16", "--demo-envs", "8",
+                          "--lr", "1e-3", "--lr-milestones", "1"]),
+    "pibt-mix16-demo4-seed1": ("prior + mixture + demonstrations", "as pibt-mix16-demo4, seed 1",
+                               ["--prior", "pibt", "--no-curriculum", "--max-agents", "16",
+                                "--demo-envs", "4", "--lr", "1e-3", "--lr-milestones", "1",
+                                "--seed", "1"]),
     "pibt-fp32": ("prior + encoder precision", "PIBT, float32 encoder",
                   ["--prior", "pibt", "--no-bf16-encoder"]),
     "pibt-nstep5": ("prior + n-step", "PIBT, n = 5", ["--prior", "pibt", "--n-step", "5"]),
@@ -58,7 +88,7 @@ def run(name: str):
     out = ROOT / "runs" / "ablation" / name
     if out.exists():
         shutil.rmtree(out)
-    cmd = [sys.executable, str(ROOT / "train.py"), *SHORT, *flags, "--out", str(out),
+    cmd = [sys.executable, str(ROOT / "train.py"), *SHORT, *BEFORE, *flags, "--out", str(out),
            "--no-progress"]
     print(" ".join(cmd[1:]), flush=True)
     subprocess.run(cmd, check=True, cwd=ROOT, stdout=subprocess.DEVNULL)
@@ -71,7 +101,7 @@ def summary(name: str) -> dict:
     log = T.read_log(RESULTS / f"{name}.csv")
     vals = sorted((int(k[3:-8]) for k in log if k.startswith("val") and k.endswith("_success")))
     evaluated = np.flatnonzero(np.isfinite(log[f"val{vals[0]}_success"]))
-    last, half = evaluated[-1], evaluated[len(evaluated) // 2 - 1]
+    last, half = evaluated[-1], evaluated[(len(evaluated) - 1) // 2]
     row = dict(run=name, lever=lever, value=value, flags=" ".join(flags),
                updates=int(log["update"][last]), minutes=round(log["wall_s"][last] / 60, 1),
                updates_per_s=round(log["update"][last] / log["wall_s"][last], 2),

@@ -181,7 +181,7 @@ TRAIN = [(f"--{flag}", f"--{flag.split()[0]} must be {wanted}") for flag, wanted
     ("alpha nan", "a finite number"), ("lr nan", "a finite number"),
     ("device foo", "cpu, cuda, cuda:N or auto"), ("threads 0", ">= 1"),
     ("unlock-success 0", r"in \(0, 1\]"), ("prio-beta 2", r"in \[0, 1\]"),
-    ("density 0.7", "< 0"), ("lr-milestones 0.6,0.2", "increasing fractions"),
+    ("density 0.7", "< 0"), ("lr-milestones 0.6,0.2", "non-decreasing fractions"),
 ]] + [
     ("--learning-starts 30000 --buffer-agent-steps 20000", "training would never start"),
     ("--resume {d}/run --preset cpu", r"only --updates may change \(got --preset\)"),
