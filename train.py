@@ -1,14 +1,15 @@
 """Train CoRS-DHC in one process: IQL over a shared DHC network, CoRS rewards.
 
-    python train.py                          # the CPU preset (about 50 min on 2 cores)
+    python train.py                          # the CPU preset (about 45 min on 2 cores)
     python train.py --preset smoke           # seconds, to see it run
     python train.py --term none              # plain DHC rewards
     python train.py --resume runs/NAME       # continue a killed run
 
 Reads top to bottom in the order of the algorithm (design.md §4):
 config -> curriculum -> replay (episode chunks, prioritized) -> actors (lock-stepped
-environments, per-actor epsilon) -> learner (2-step DQN with a target network, on
-sequences) -> checkpoints, logging -> the loop -> the command line.
+environments, per-actor epsilon, the expert's labels) -> learner (2-step DQN with a
+target network, on sequences, plus the demonstration prior's margin loss) ->
+checkpoints -> validation, logging -> the loop -> the command line.
 
 Shape legend: S window steps, T trained steps, N agents (flat over the batch).
 """
@@ -173,6 +174,10 @@ class Config:
         if self.demo_envs and (self.prior == "none" or self.demo_envs >= self.num_envs):
             raise ValueError(f"--demo-envs {self.demo_envs} needs a --prior to follow and "
                              f"fewer than --num-envs ({self.num_envs}) environments")
+        if self.checkpoint_every % self.log_every:
+            raise ValueError(f"--checkpoint-every ({self.checkpoint_every}) must be a multiple of "
+                             f"--log-every ({self.log_every}), so a resumed run logs as the "
+                             "uninterrupted one")
         if self.eval_every and self.eval_every % self.log_every:
             raise ValueError(f"--eval-every ({self.eval_every}) must be a multiple of "
                              f"--log-every ({self.log_every})")
@@ -201,8 +206,8 @@ CONFIG_RULES = {
     "grad_clip": "> 0", "target_every": ">= 1", "updates": ">= 0", "log_every": ">= 1",
     "checkpoint_every": ">= 1", "threads": ">= 1",
     "prior": PRIORS, "prior_weight": ">= 0", "prior_crowded_weight": ">= 0",
-    "prior_margin": ">= 0", "demo_envs": ">= 0", "eval_every": ">= 0", "val_size": ">= 2", "val_instances": ">= 1",
-    "val_seed": ">= 0",
+    "prior_margin": ">= 0", "demo_envs": ">= 0",
+    "eval_every": ">= 0", "val_size": ">= 2", "val_instances": ">= 1", "val_seed": ">= 0",
     "val_agents": (lambda v: len(v) > 0 and all(int(x) == x >= 1 for x in v),
                    "agent counts >= 1, comma-separated"),
     "device": (lambda v: re.fullmatch(r"cpu|auto|cuda(:\d+)?", v) is not None,
@@ -242,8 +247,8 @@ PRESETS = {
                   episode_steps=64, batch_size=8, seq_len=8, burn_in=2, updates=40,
                   target_every=10, log_every=10, checkpoint_every=20, lr=1e-3,
                   eval_every=20, val_agents=(1, 2), val_size=10, val_instances=5),
-    # What `python train.py` runs: about 50 minutes on this 2-core CPU. The
-    # recipe benchmarks/ablation.py chose (README "Training the CPU policy").
+    # What `python train.py` runs: about 45 minutes on this 2-core CPU. The
+    # recipe benchmarks/ablation.py chose (README: "How the `cpu` recipe was chosen").
     "cpu": dict(updates=6000, prior="pibt", demo_envs=4, curriculum=False, max_agents=16,
                 lr=1e-3, lr_milestones=(0.5, 0.8)),
     # The paper's sizes and schedule (§V), for a GPU.
@@ -526,6 +531,35 @@ class Actors:
                 self.slots[k] = self._new_episode()
         return len(greedy), finished
 
+    def state_dict(self) -> dict:
+        """The episodes in flight, as arrays: a resumed run goes on with them."""
+        slots = []
+        for s in self.slots:
+            env, planner = s["env"].env, s["planner"]
+            record = {k: torch.stack(v) if k == "hidden" else np.stack(v)
+                      for k, v in s["record"].items() if v}
+            slots.append(dict(setting=list(s["setting"]), obstacles=env.obstacles,
+                              starts=env.starts, goals=env.goals, positions=env.positions,
+                              t=env.t, obs=s["obs"], hidden=s["hidden"], record=record,
+                              planner=None if planner is None else (planner.priority, planner.t)))
+        return {"slots": slots}
+
+    def load_state_dict(self, state: dict):
+        self.slots = []
+        for s in state["slots"]:
+            grid = GridEnv(s["obstacles"], s["starts"], s["goals"], rewards=self.rewards,
+                           max_steps=self.cfg.episode_steps, conflict=self.cfg.conflict)
+            grid.positions, grid.t = np.array(s["positions"]), s["t"]
+            planner = None
+            if s["planner"] is not None:
+                planner = evaluate.PIBT(grid)
+                planner.priority, planner.t = s["planner"]
+            record = collections.defaultdict(list, {k: list(v) for k, v in s["record"].items()})
+            self.slots.append(dict(
+                env=cors.ShapedEnv(grid, term=self.cfg.term, alpha=self.cfg.alpha),
+                setting=tuple(s["setting"]), obs=s["obs"], hidden=s["hidden"],
+                planner=planner, record=record))
+
     def _finish(self, s: dict, terminated: bool, replay: Replay, demo: bool) -> dict:
         cfg, rec = self.cfg, s["record"]
         near = comm_neighbours(s["env"].positions, self.net.config.comm_agents,
@@ -550,7 +584,8 @@ class Actors:
 
 class Learner:
     """DQN on sequences (DHC): Huber loss on 2-step targets from a target
-    network, Adam with a step schedule, gradient-norm clip. Unlike DHC (which
+    network, Adam with a step schedule, gradient-norm clip; with `--prior`,
+    plus DQfD's margin loss toward the expert's moves (`margin_loss`). Unlike DHC (which
     trained on agent 0 and the last step of each sequence only), every agent
     and every step of a chunk gets a TD target: the same forward pass yields
     n x T targets instead of 1, the single cheapest speed-up on a CPU."""
@@ -853,7 +888,7 @@ def plot_log(path, out_png=None):
         a.plot(log["update"], log["prior_loss"], lw=1, label="margin (prior)")
     a.set(xlabel="update", ylabel="loss", yscale="log", title="training loss")
     a.legend(fontsize=8)
-    b.plot(log["update"], log["success"], "k--", lw=0.8, label="actors (curriculum)")
+    b.plot(log["update"], log["success"], "k--", lw=0.8, label="exploring actors, own settings")
     vals = [k for k in log if k.startswith("val") and k.endswith("_success")]
     for k in vals:
         has = np.isfinite(log[k])
@@ -927,10 +962,11 @@ def train(cfg: Config | None = None, out=None, progress: bool = True, echo=None,
         replay.load_state_dict(state["replay"])
         curriculum.load_state_dict(state["curriculum"])
         counters = state["counters"]
-        rng.bit_generator.state = state["numpy_rng"]
-        torch.set_rng_state(state["torch_rng"])
     actors = Actors(cfg, net, curriculum, rng)
     if state is not None:
+        actors.load_state_dict(state["actors"])
+        rng.bit_generator.state = state["numpy_rng"]    # after the fresh slots drew from it
+        torch.set_rng_state(state["torch_rng"])
         trim_log(out / "log.csv", learner.updates)
     validation = Validation(cfg) if cfg.eval_every else None
     log = Log(out / "log.csv", COLUMNS + (validation.columns() if validation else []),
@@ -942,8 +978,9 @@ def train(cfg: Config | None = None, out=None, progress: bool = True, echo=None,
     def checkpoint():
         save_atomic({"format": CHECKPOINT_FORMAT, "config": dataclasses.asdict(cfg),
                      "learner": learner.state_dict(), "replay": replay.state_dict(),
-                     "curriculum": curriculum.state_dict(), "counters": counters,
-                     "numpy_rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state()},
+                     "curriculum": curriculum.state_dict(), "actors": actors.state_dict(),
+                     "counters": counters, "numpy_rng": rng.bit_generator.state,
+                     "torch_rng": torch.get_rng_state()},
                     out / "checkpoint.pt")
         save_atomic(policy_state(net, cfg, counters), out / "policy.pt")
 
@@ -1034,7 +1071,8 @@ def _field_docs() -> dict:
 def parse_args(argv=None):
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--out", help="run folder (default: runs/<preset>_<term>_a<alpha>_s<seed>_<time>)")
+    parser.add_argument("--out", help="run folder "
+                        "(default: runs/<preset>_<term>_a<alpha>_s<seed>_<time>)")
     parser.add_argument("--resume", metavar="RUN_DIR", help="continue the run in RUN_DIR")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     docs = _field_docs()

@@ -28,57 +28,36 @@ SHORT = ["--updates", "500", "--eval-every", "100", "--log-every", "25", "--thre
 # to 10 agents, lr 3e-4 halved at 20 % / 60 %); every run starts from it.
 BEFORE = ["--prior", "none", "--demo-envs", "0", "--curriculum", "--max-agents", "10",
           "--lr", "3e-4", "--lr-milestones", "0.2,0.6"]
+PIBT = ["--prior", "pibt"]
+MIX16 = ["--no-curriculum", "--max-agents", "16"]
+LR = ["--lr", "1e-3", "--lr-milestones", "1"]          # 1e-3, constant
 RUNS = {
-    # name: (lever, value, flags on top of SHORT)
+    # name: (lever, value, flags on top of SHORT and BEFORE)
     "base": ("none (the cpu preset before, pure RL)", "-", []),
-    "lr1e-3": ("learning rate", "1e-3 constant", ["--lr", "1e-3", "--lr-milestones", "1"]),
     "greedy": ("prior", "greedy, weight 1 alone / 0.1 crowded",
                ["--prior", "greedy", "--prior-crowded-weight", "0.1"]),
-    "greedy1": ("prior", "greedy, weight 1 everywhere", ["--prior", "greedy"]),
-    "pibt": ("prior", "PIBT, weight 1", ["--prior", "pibt"]),
-    "pibt-w0.3": ("prior weight", "PIBT, weight 0.3", ["--prior", "pibt", "--prior-weight", "0.3",
-                                                       "--prior-crowded-weight", "0.3"]),
-    "pibt-lr1e-3": ("prior + learning rate", "PIBT, lr 1e-3 constant",
-                    ["--prior", "pibt", "--lr", "1e-3", "--lr-milestones", "1"]),
-    "pibt-agents16": ("prior + curriculum", "PIBT, up to 16 agents",
-                      ["--prior", "pibt", "--max-agents", "16"]),
+    "pibt": ("prior", "PIBT, weight 1", PIBT),
     "pibt-start4x20": ("prior + curriculum", "PIBT, curriculum from 4 agents on 20x20",
-                       ["--prior", "pibt", "--start-agents", "4", "--start-size", "20"]),
-    "pibt-unlock0.8": ("prior + curriculum", "PIBT, unlock at 0.8 over 100 episodes",
-                       ["--prior", "pibt", "--unlock-success", "0.8", "--unlock-window", "100"]),
+                       PIBT + ["--start-agents", "4", "--start-size", "20"]),
     "pibt-mix10": ("prior + curriculum", "PIBT, no curriculum: 1-10 agents x 10-40 uniform",
-                   ["--prior", "pibt", "--no-curriculum"]),
+                   PIBT + ["--no-curriculum"]),
     "pibt-mix16": ("prior + curriculum", "PIBT, no curriculum: 1-16 agents x 10-40 uniform",
-                   ["--prior", "pibt", "--no-curriculum", "--max-agents", "16"]),
-    "pibt-mix16-lr1e-3": ("prior + mixture + learning rate", "PIBT, 1-16 agents, lr 1e-3 constant",
-                          ["--prior", "pibt", "--no-curriculum", "--max-agents", "16",
-                           "--lr", "1e-3", "--lr-milestones", "1"]),
-    "pibt-mix16-wide": ("prior + mixture + width", "PIBT, 1-16 agents, 64 channels / 128 hidden",
-                        ["--prior", "pibt", "--no-curriculum", "--max-agents", "16",
-                         "--channels", "64", "--hidden", "128"]),
-    "pibt-mix16-demo4": ("prior + mixture + demonstrations", "PIBT, 1-16 agents, lr 1e-3, 4 of 16 envs follow PIBT",
-                         ["--prior", "pibt", "--no-curriculum", "--max-agents", "16", "--demo-envs", "4",
-                          "--lr", "1e-3", "--lr-milestones", "1"]),
-    "pibt-mix16-lr1e-3-seed1": ("prior + mixture + learning rate", "as pibt-mix16-lr1e-3, seed 1",
-                                ["--prior", "pibt", "--no-curriculum", "--max-agents", "16",
-                                 "--lr", "1e-3", "--lr-milestones", "1", "--seed", "1"]),
-    "pibt-mix16-seed1": ("prior + mixture", "as pibt-mix16, seed 1",
-                         ["--prior", "pibt", "--no-curriculum", "--max-agents", "16", "--seed", "1"]),
-    "pibt-mix16-lr1e-3-crowd0.3": ("prior weight where others are in view",
+                   PIBT + MIX16),
+    "pibt-mix16-lr1e-3": ("+ learning rate", "PIBT, 1-16 agents, lr 1e-3 constant",
+                          PIBT + MIX16 + LR),
+    "pibt-mix16-lr1e-3-seed1": ("+ learning rate", "as pibt-mix16-lr1e-3, seed 1",
+                                PIBT + MIX16 + LR + ["--seed", "1"]),
+    "pibt-mix16-wide": ("+ width", "PIBT, 1-16 agents, 64 channels / 128 hidden",
+                        PIBT + MIX16 + ["--channels", "64", "--hidden", "128"]),
+    "pibt-mix16-lr1e-3-crowd0.3": ("+ prior weight where others are in view",
                                    "as pibt-mix16-lr1e-3, weight 0.3 where crowded",
-                                   ["--prior", "pibt", "--no-curriculum", "--max-agents", "16",
-                                    "--lr", "1e-3", "--lr-milestones", "1",
-                                    "--prior-crowded-weight", "0.3"]),
-    "pibt-mix16-demo8": ("prior + mixture + demonstrations", "as pibt-mix16-demo4, 8 of 16 envs follow PIBT",
-                         ["--prior", "pibt", "--no-curriculum", "--max-agents", "16", "--demo-envs", "8",
-                          "--lr", "1e-3", "--lr-milestones", "1"]),
-    "pibt-mix16-demo4-seed1": ("prior + mixture + demonstrations", "as pibt-mix16-demo4, seed 1",
-                               ["--prior", "pibt", "--no-curriculum", "--max-agents", "16",
-                                "--demo-envs", "4", "--lr", "1e-3", "--lr-milestones", "1",
-                                "--seed", "1"]),
-    "pibt-fp32": ("prior + encoder precision", "PIBT, float32 encoder",
-                  ["--prior", "pibt", "--no-bf16-encoder"]),
-    "pibt-nstep5": ("prior + n-step", "PIBT, n = 5", ["--prior", "pibt", "--n-step", "5"]),
+                                   PIBT + MIX16 + LR + ["--prior-crowded-weight", "0.3"]),
+    "pibt-mix16-demo4": ("+ demonstrations", "as pibt-mix16-lr1e-3, 4 of 16 envs follow PIBT",
+                         PIBT + MIX16 + LR + ["--demo-envs", "4"]),
+    "pibt-mix16-demo4-seed1": ("+ demonstrations", "as pibt-mix16-demo4, seed 1",
+                               PIBT + MIX16 + LR + ["--demo-envs", "4", "--seed", "1"]),
+    "pibt-mix16-demo8": ("+ demonstrations", "as pibt-mix16-demo4, 8 of 16 envs follow PIBT",
+                         PIBT + MIX16 + LR + ["--demo-envs", "8"]),
 }
 RESULTS = ROOT / "results" / "ablation"
 
@@ -113,6 +92,17 @@ def summary(name: str) -> dict:
     return row
 
 
+def references() -> dict:
+    """Validation success of the two non-learning policies, on the runs' instances."""
+    import evaluate
+    val = T.Validation(T.make_config("cpu"))
+    out = {}
+    for policy in ("greedy", "pibt"):
+        out[policy] = {n: evaluate.run_instances(*val.sets[n], policy, val.max_steps)[1].mean()
+                       for n in val.sets}
+    return out
+
+
 def table():
     rows = [summary(n) for n in RUNS if (RESULTS / f"{n}.csv").is_file()]
     if not rows:
@@ -130,6 +120,10 @@ def table():
         pct = lambda key: " / ".join(f"{100 * r[f'{key}_{n}']:.0f}" for n in vals)  # noqa: E731
         print(f"| {r['run']} | {r['lever']} | {r['value']} | {pct('half')} | {pct('end')} "
               f"| {r['updates_per_s']} |")
+    for policy, success in references().items():
+        name = {"greedy": "greedy follower", "pibt": "PIBT (the expert, centralised)"}[policy]
+        print(f"| *{policy}* | no learning | {name} | | "
+              f"{' / '.join(f'{100 * success[int(n)]:.0f}' for n in vals)} | |")
 
 
 if __name__ == "__main__":

@@ -112,6 +112,19 @@ def test_curriculum_unlocks_neighbours():
     assert (1, 20) not in cur.unlocked and (2, 15) in cur.unlocked   # capped at 15
 
 
+def test_no_curriculum_is_a_fixed_mixture():
+    cfg = T.make_config("smoke", curriculum=False, start_agents=2, max_agents=3,
+                        start_size=10, max_size=20)
+    cur = T.Curriculum(cfg)
+    assert cur.unlocked == [(2, 10), (2, 15), (2, 20), (3, 10), (3, 15), (3, 20)]
+    for _ in range(cfg.unlock_window):
+        assert cur.record((3, 20), True) == []
+
+
+def test_first_bit_picks_the_lowest_approved_action():
+    assert T.first_bit(np.array([0b00001, 0b10100, 0b11000], np.uint8)).tolist() == [0, 2, 3]
+
+
 def test_epsilons_follow_dhc():
     eps = T.epsilons(16)
     assert eps[0] == pytest.approx(0.4) and eps[-1] == pytest.approx(0.4 ** 8)
@@ -247,3 +260,27 @@ def test_training_logs_a_validation_curve(tmp_path):
     np.testing.assert_array_equal(a.sets[2][0], b.sets[2][0])
     test_maps = E.generate_instances(10, 2, 3, E.TESTSET_DENSITY, E.TESTSET_SEED)[0]
     assert not np.array_equal(a.sets[2][0], test_maps)
+
+
+def test_kill_and_resume_reproduce_the_uninterrupted_run(tmp_path, monkeypatch):
+    cfg = tiny(updates=8, checkpoint_every=4, eval_every=4, val_agents=(1,), val_size=10,
+               val_instances=2, prior="pibt", demo_envs=1)
+    whole = T.train(cfg, out=tmp_path / "whole", progress=False, echo=lambda s: None)["out"]
+
+    real_update = T.Learner.update
+
+    def killed_after_the_checkpoint(self, *args):
+        if self.updates == 5:
+            raise KeyboardInterrupt("killed")
+        return real_update(self, *args)
+
+    monkeypatch.setattr(T.Learner, "update", killed_after_the_checkpoint)
+    with pytest.raises(KeyboardInterrupt):
+        T.train(cfg, out=tmp_path / "cut", progress=False, echo=lambda s: None)
+    monkeypatch.setattr(T.Learner, "update", real_update)
+    T.resume(tmp_path / "cut", progress=False, echo=lambda s: None)
+    a, b = T.read_log(whole / "log.csv"), T.read_log(tmp_path / "cut" / "log.csv")
+    timing = {"wall_s", "updates_per_s", "env_steps_per_s", "val_s"}
+    assert a.keys() == b.keys() and a["update"].tolist() == [2, 4, 6, 8]
+    for k in sorted(set(a) - timing):
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)

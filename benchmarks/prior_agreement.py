@@ -1,0 +1,77 @@
+"""How often a policy picks the move its expert (PIBT) would, alone and in company.
+
+    python benchmarks/prior_agreement.py runs/<run>/policy.pt [--agents 4 16] [--instances 30]
+
+Runs the policy greedily on fresh 40x40 instances (seed 4242: neither the
+test sets nor the validation set) and, at every step, asks PIBT what it
+would do in the same state. Prints, per agent count, the success rate and
+the share of agent-steps on which the two agree, split by whether another
+agent is in the 9x9 view. PIBT's choice where others are in view depends on
+priorities that no local view holds, which bounds what imitation can reach.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import env as E  # noqa: E402
+import evaluate  # noqa: E402
+from model import comm_neighbours  # noqa: E402
+from train import load_policy  # noqa: E402
+
+
+@torch.no_grad()
+def agreement(net, agents: int, instances: int, seed: int = 4242) -> dict:
+    envs = evaluate.make_envs(*E.generate_instances(40, agents, instances, E.TESTSET_DENSITY,
+                                                    seed), max_steps=256)
+    planners = [evaluate.PIBT(e) for e in envs]
+    K, n = len(envs), agents
+    hidden = net.initial_hidden(K * n)
+    agree = {True: [], False: []}
+    for _ in range(256):
+        live = np.repeat([not e.done for e in envs], n)
+        if not live.any():
+            break
+        obs = np.stack([e.observe() for e in envs]).reshape(K * n, *envs[0].observe().shape[1:])
+        near = comm_neighbours(np.stack([e.positions for e in envs]), net.config.comm_agents,
+                               net.config.obs_radius)
+        near = np.where(near >= 0, near + (np.arange(K) * n)[:, None, None], -1)
+        q, hidden = net.step(torch.from_numpy(obs).float(), hidden,
+                             torch.from_numpy(near.reshape(K * n, -1)))
+        actions = q.argmax(1).numpy()
+        expert = np.concatenate([p() for p in planners])
+        crowded = obs[:, 0].any((1, 2))
+        for c in (True, False):
+            agree[c] += list((actions == expert)[live & (crowded == c)])
+        for k, e in enumerate(envs):
+            if not e.done:
+                e.step(actions[k * n:(k + 1) * n])
+    solved = np.mean([(e.positions == e.goals).all() for e in envs])
+    return dict(solved=solved, crowded=np.mean(agree[True]), alone=np.mean(agree[False]),
+                crowded_steps=len(agree[True]), alone_steps=len(agree[False]))
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("policy")
+    p.add_argument("--agents", nargs="+", type=int, default=[4, 16])
+    p.add_argument("--instances", type=int, default=30)
+    p.add_argument("--threads", type=int, default=2)
+    args = p.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    net, _ = load_policy(args.policy)
+    print(f"{'agents':>6} {'success':>8} {'agree, others in view':>22} {'agree, alone':>13}")
+    for n in args.agents:
+        r = agreement(net, n, args.instances)
+        print(f"{n:>6} {r['solved']:>8.2f} {r['crowded']:>13.3f} ({r['crowded_steps']:>6})"
+              f" {r['alone']:>6.3f} ({r['alone_steps']:>6})")
+
+
+if __name__ == "__main__":
+    main()
