@@ -35,9 +35,12 @@ def greedy_actions(obs: np.ndarray) -> np.ndarray:
     """The greedy shortest-path follower (design.md §5): the first move, in
     action order, that shortens the agent's way (its heuristic channel is set
     at the agent's own cell); stay if none does. No learning."""
-    r = obs.shape[-1] // 2
-    shortens = obs[:, 2:6, r, r]                                   # (N, 4): up, down, left, right
-    return np.where(shortens.any(1), 1 + shortens.argmax(1), 0)
+    return first_bit(greedy_mask(obs))
+
+
+def first_bit(bits: np.ndarray) -> np.ndarray:
+    """(N,) the lowest action whose bit is set in each uint8 bit set."""
+    return np.argmax((bits[:, None] >> np.arange(5)) & 1, axis=1)
 
 
 def greedy_mask(obs: np.ndarray) -> np.ndarray:
@@ -145,7 +148,6 @@ def run_envs(envs: list, policy, progress: bool = False, desc: str = "") -> tupl
     net = None if isinstance(policy, str) else policy
     planners = [PIBT(e) for e in envs] if policy == "pibt" else None
     if net is not None:
-        device = net.advantage.weight.device
         hidden = net.initial_hidden(K * n).view(K, n, -1)
     for t in tqdm(range(max_steps), disable=not progress, desc=desc, leave=False):
         live = np.flatnonzero(active)
@@ -155,14 +157,10 @@ def run_envs(envs: list, policy, progress: bool = False, desc: str = "") -> tupl
         elif net is None:
             actions = greedy_actions(flat_obs).reshape(len(live), n)
         else:
-            pos = np.stack([envs[k].positions for k in live])      # (k, n, 2)
-            near = comm_neighbours(pos, net.config.comm_agents, net.config.obs_radius)
-            near = np.where(near >= 0, near + (np.arange(len(live)) * n)[:, None, None], -1)
-            q, h = net.step(torch.from_numpy(flat_obs).float().to(device),
-                            hidden[live].reshape(len(live) * n, -1),
-                            torch.from_numpy(near.reshape(-1, near.shape[-1])).to(device))
+            actions, h = network_step(net, np.stack([envs[k].positions for k in live]),
+                                      flat_obs, hidden[live].reshape(len(live) * n, -1))
             hidden[live] = h.view(len(live), n, -1)
-            actions = q.argmax(1).cpu().numpy().reshape(len(live), n)
+            actions = actions.reshape(len(live), n)
         for k, a in zip(live, actions):
             obs[k], _, terminated, truncated, _ = envs[k].step(a)
             if terminated:
@@ -172,6 +170,20 @@ def run_envs(envs: list, policy, progress: bool = False, desc: str = "") -> tupl
         if not active.any():
             break
     return steps, solved
+
+
+@torch.no_grad()
+def network_step(net: Network, positions: np.ndarray, obs: np.ndarray, hidden: torch.Tensor):
+    """One greedy step of the network for k environments with n agents each:
+    positions (k, n, 2), obs (k*n, 6, V, V), hidden (k*n, H) -> (actions
+    (k*n,), new hidden). Agents listen only inside their own environment."""
+    k, n = positions.shape[:2]
+    device = net.advantage.weight.device
+    near = comm_neighbours(positions, net.config.comm_agents, net.config.obs_radius)
+    near = np.where(near >= 0, near + (np.arange(k) * n)[:, None, None], -1)
+    q, hidden = net.step(torch.from_numpy(obs).float().to(device), hidden,
+                         torch.from_numpy(near.reshape(k * n, -1)).to(device))
+    return q.argmax(1).cpu().numpy(), hidden
 
 
 def lower_bound(envs: list) -> float:

@@ -452,11 +452,6 @@ class Replay:
 
 # ============================================================== actors
 
-def first_bit(bits: np.ndarray) -> np.ndarray:
-    """The lowest action whose bit is set in each uint8 bit set."""
-    return np.argmax((bits[:, None] >> np.arange(5)) & 1, axis=1)
-
-
 def epsilons(num_envs: int) -> np.ndarray:
     """DHC/Ape-X per-actor exploration: eps_k = 0.4^(1 + 7k/(K-1))."""
     k = np.arange(num_envs)
@@ -516,7 +511,7 @@ class Actors:
             explore = self.rng.random(n) < (1.0 if warm_up else self.eps[k])
             actions = np.where(explore, self.rng.integers(0, 5, n), greedy[col:col + n])
             if k < self.cfg.demo_envs:        # a demonstration: the expert's first approved move
-                actions = first_bit(rec["expert"][-1])
+                actions = evaluate.first_bit(rec["expert"][-1])
             rec["obs"].append(s["obs"])
             rec["hidden"].append(s["hidden"])
             rec["comm"].append(s["comm"])
@@ -769,16 +764,25 @@ class Validation:
         self.max_steps = TESTSET_MAX_STEPS.get(cfg.val_size, 256)
         self.sets = {n: generate_instances(cfg.val_size, n, cfg.val_instances, TESTSET_DENSITY,
                                            cfg.val_seed) for n in cfg.val_agents}
+        self.envs = {n: evaluate.make_envs(*instances, self.max_steps)   # BFS maps once
+                     for n, instances in self.sets.items()}
 
     def columns(self) -> list:
         return [f"val{n}_{k}" for n in self.sets for k in ("success", "steps")]
 
     def __call__(self, net: Network) -> dict:
         row = {}
-        for n, (maps, starts, goals) in self.sets.items():
-            steps, solved = evaluate.run_instances(maps, starts, goals, net, self.max_steps)
+        for n, envs in self.envs.items():
+            for e in envs:
+                e.reset()
+            steps, solved = evaluate.run_envs(envs, net)
             row[f"val{n}_success"], row[f"val{n}_steps"] = solved.mean(), steps.mean()
         return row
+
+
+def validation_agents(names) -> list:
+    """The agent counts n of the val<n>_success columns among `names`."""
+    return [int(k[3:-8]) for k in names if k.startswith("val") and k.endswith("_success")]
 
 
 # ============================================================== logging
@@ -822,12 +826,11 @@ class Log:
                  + "  actors' success per setting (agents x size: last episodes)")
             self.printed = True
         echo(self.line(row) + "  " + row["setting_success"])
-        val = [k for k in self.columns if k.startswith("val") and k.endswith("_success")
-               and k in row]
+        val = validation_agents(k for k in self.columns if k in row)
         if val:
             echo(" " * 8 + "validation, greedy policy: " + "  ".join(
-                f"{k[3:-8]} agents {row[k]:.2f} ({row[k[:-7] + 'steps']:.0f} steps)"
-                for k in val) + f"  [{row['val_s']:.0f} s]")
+                f"{n} agents {row[f'val{n}_success']:.2f} ({row[f'val{n}_steps']:.0f} steps)"
+                for n in val) + f"  [{row['val_s']:.0f} s]")
 
 
 def trim_log(path: Path, updates: int):
@@ -889,11 +892,11 @@ def plot_log(path, out_png=None):
     a.set(xlabel="update", ylabel="loss", yscale="log", title="training loss")
     a.legend(fontsize=8)
     b.plot(log["update"], log["success"], "k--", lw=0.8, label="exploring actors, own settings")
-    vals = [k for k in log if k.startswith("val") and k.endswith("_success")]
-    for k in vals:
-        has = np.isfinite(log[k])
-        b.plot(log["update"][has], log[k][has], "o-", ms=3, label=f"{k[3:-8]} agents")
-        c.plot(log["wall_s"][has] / 60, log[k][has], "o-", ms=3, label=f"{k[3:-8]} agents")
+    for n in validation_agents(log):
+        success = log[f"val{n}_success"]
+        has = np.isfinite(success)
+        b.plot(log["update"][has], success[has], "o-", ms=3, label=f"{n} agents")
+        c.plot(log["wall_s"][has] / 60, success[has], "o-", ms=3, label=f"{n} agents")
     b.set(xlabel="update", ylabel="success", ylim=(-0.02, 1.02),
           title="validation success (greedy policy)")
     c.set(xlabel="wall time (min)", ylabel="success", ylim=(-0.02, 1.02),
@@ -1016,8 +1019,8 @@ def train(cfg: Config | None = None, out=None, progress: bool = True, echo=None,
                 row["wall_s"] = round(counters["wall_s"], 1)
             log.write(row, echo=say)
             bar.set_postfix(success=f"{row['success']:.2f}", largest=row["largest"],
-                            **{k[:-8]: f"{v:.2f}" for k, v in row.items()
-                               if k.startswith("val") and k.endswith("_success")})
+                            **{f"val{n}": f"{row[f'val{n}_success']:.2f}"
+                               for n in validation_agents(row)})
             interval = dict(t=time.perf_counter(), env_steps=counters["env_steps"],
                             updates=learner.updates, metrics=[], episodes=[])
         if learner.updates % cfg.checkpoint_every == 0:

@@ -78,7 +78,7 @@ def run(name: str):
 def summary(name: str) -> dict:
     lever, value, flags = RUNS[name]
     log = T.read_log(RESULTS / f"{name}.csv")
-    vals = sorted((int(k[3:-8]) for k in log if k.startswith("val") and k.endswith("_success")))
+    vals = sorted(T.validation_agents(log))
     evaluated = np.flatnonzero(np.isfinite(log[f"val{vals[0]}_success"]))
     last, half = evaluated[-1], evaluated[(len(evaluated) - 1) // 2]
     row = dict(run=name, lever=lever, value=value, flags=" ".join(flags),

@@ -21,7 +21,6 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import env as E  # noqa: E402
 import evaluate  # noqa: E402
-from model import comm_neighbours  # noqa: E402
 from train import load_policy  # noqa: E402
 
 
@@ -37,13 +36,9 @@ def agreement(net, agents: int, instances: int, seed: int = 4242) -> dict:
         live = np.repeat([not e.done for e in envs], n)
         if not live.any():
             break
-        obs = np.stack([e.observe() for e in envs]).reshape(K * n, *envs[0].observe().shape[1:])
-        near = comm_neighbours(np.stack([e.positions for e in envs]), net.config.comm_agents,
-                               net.config.obs_radius)
-        near = np.where(near >= 0, near + (np.arange(K) * n)[:, None, None], -1)
-        q, hidden = net.step(torch.from_numpy(obs).float(), hidden,
-                             torch.from_numpy(near.reshape(K * n, -1)))
-        actions = q.argmax(1).numpy()
+        obs = np.concatenate([e.observe() for e in envs])
+        actions, hidden = evaluate.network_step(net, np.stack([e.positions for e in envs]), obs,
+                                                hidden)
         expert = np.concatenate([p() for p in planners])
         crowded = obs[:, 0].any((1, 2))
         for c in (True, False):

@@ -122,7 +122,8 @@ def test_no_curriculum_is_a_fixed_mixture():
 
 
 def test_first_bit_picks_the_lowest_approved_action():
-    assert T.first_bit(np.array([0b00001, 0b10100, 0b11000], np.uint8)).tolist() == [0, 2, 3]
+    bits = np.array([0b00001, 0b10100, 0b11000], np.uint8)
+    assert evaluate.first_bit(bits).tolist() == [0, 2, 3]
 
 
 def test_epsilons_follow_dhc():
