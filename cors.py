@@ -19,7 +19,8 @@ import functools
 
 import numpy as np
 
-from env import ACTIONS, GridEnv, _as_actions, _as_array, _as_int, _is_real, _resolve, step_rewards
+from env import (ACTIONS, GridEnv, _as_actions, _as_array, _as_int, _is_real, _resolve,
+                 heuristic_maps, step_rewards)
 
 NUM_ACTIONS = len(ACTIONS)
 TERMS = ("none", "max", "average")
@@ -184,9 +185,13 @@ def _as_floats(values, what: str) -> np.ndarray:
 
 
 def term_spread(env: GridEnv, agent: int, action: int, samples: int = 64, *,
-                term: str = "average", rng=None, radius: int | None = None) -> np.ndarray:
+                term: str = "average", rng=None, radius: int | None = None,
+                epsilon: float | None = None) -> np.ndarray:
     """`samples` values of one agent's term with its action held fixed and the
-    other agents' actions drawn uniformly: the instability of §IV-A measured.
+    other agents' actions drawn: the instability of §IV-A measured. Each
+    value is the term recomputed for that joint action. The others act
+    uniformly (`epsilon` None) or epsilon-greedily along their shortest paths
+    (the first shortening move in action order, stay on the goal).
     `term="average"`: Eq. (2) over the others' actual rewards (finish bonus
     included, as the env pays it), `radius` None = all others;
     `term="max"`: Eq. (5), `radius` None = d_n = 2. The state is not changed."""
@@ -197,18 +202,96 @@ def term_spread(env: GridEnv, agent: int, action: int, samples: int = 64, *,
     samples = _as_int(samples, "samples", 1)
     if radius is not None:
         radius = _as_int(radius, "radius", 0)
+    if epsilon is not None and not (_is_real(epsilon) and 0 <= epsilon <= 1):
+        raise ValueError(f"epsilon must be None or a number in [0, 1], got {epsilon!r}")
     rng = np.random.default_rng(rng)
     n = env.num_agents
     joint = rng.integers(0, NUM_ACTIONS, (samples, n))
+    if epsilon is not None:
+        r, c = env.positions.T
+        shortens = heuristic_maps(env.obstacles, env.dist)[np.arange(n), :, r, c]  # (n, 4)
+        greedy = np.where(shortens.any(1), shortens.argmax(1) + 1, 0)
+        joint = np.where(rng.random((samples, n)) < epsilon, joint, greedy)
     joint[:, agent] = action
     if term == "max":
-        table = max_neighbour_table(env, 2 if radius is None else radius)
-        return np.full(samples, table[agent, action])  # no a_j in it: the same every time
+        return _max_neighbour(env, joint.T, 2 if radius is None else radius)[agent]
     pos = np.broadcast_to(env.positions, (samples, n, 2))
     nxt, collided = _resolve(env.obstacles, pos, joint, env.conflict == "dhc")
     r = step_rewards(env.rewards, env.dist, pos, nxt, joint, collided, env.goals)
     r[(nxt == env.goals).all((-1, -2))] = env.rewards.finish
     return average_term(r, env.positions, radius)[:, agent]
+
+
+def predicted_extra_loss(spread_std, alpha: float, gamma: float = 0.99, n_step: int = 2):
+    """The squared-error loss a zero-mean noisy term adds to an n-step TD
+    target through Eq. (1): 1/2 alpha^2 sum_{l<n} gamma^(2l) Var(term), the
+    term's noise at each rewarded step independent."""
+    alpha = _as_alpha(alpha)
+    std = _as_floats(spread_std, "spread_std")
+    return 0.5 * alpha ** 2 * sum(gamma ** (2 * l) for l in range(n_step)) * std ** 2
+
+
+def theorem1_tables(env: GridEnv, alpha: float, gamma: float = 0.99, tol: float = 1e-10) -> dict:
+    """Theorem 1 (§IV-B, Appendix) solved exactly on a map small enough for
+    value iteration over the joint state space of two agents.
+
+    Q_tot(s, a1, a2): the optimal team Q, reward r1 + r2 (Table I, the
+    finishing step pays each agent 3 and ends the episode). Q_i(s, a_i): the
+    optimal Q of agent i's shaped reward, Eq. (1) with the exact term Eq. (3)
+    (here max over a_j of r_j, finish bonus excluded as in exact_term), when
+    i and the virtual agent of the others together maximise it (the
+    theorem's Q^i): max over a_j of the joint-action Q of that reward.
+    Returns states (S, 2, 2), q_tot (S, 5, 5), q_ind (2, S, 5); terminal
+    states (both on their goals) are left out, their values are 0."""
+    if env.num_agents != 2:
+        raise ValueError(f"theorem1_tables solves two agents, the env has {env.num_agents}")
+    alpha = _as_alpha(alpha)
+    free = np.argwhere(~env.obstacles)
+    pairs = np.array([(a, b) for a in range(len(free)) for b in range(len(free)) if a != b])
+    states = free[pairs]                                                 # (S, 2, 2)
+    states = states[~(states == env.goals).all((-1, -2))]
+    S, A = len(states), NUM_ACTIONS
+    joint = np.stack(np.meshgrid(np.arange(A), np.arange(A), indexing="ij"), -1).reshape(-1, 2)
+    pos = np.repeat(states, A * A, axis=0)                              # (S*25, 2, 2)
+    acts = np.tile(joint, (S, 1))                                        # (S*25, 2)
+    nxt, collided = _resolve(env.obstacles, pos, acts, env.conflict == "dhc")
+    r = step_rewards(env.rewards, env.dist, pos, nxt, acts, collided, env.goals)  # (S*25, 2)
+    done = (nxt == env.goals).all((-1, -2))
+    paid = np.where(done[:, None], env.rewards.finish, r)
+    index = {tuple(p.ravel()): k for k, p in enumerate(states)}
+    nxt_k = np.array([index.get(tuple(p.ravel()), -1) for p in nxt])    # -1: terminal
+    r = r.reshape(S, A, A, 2)                                            # [s, a1, a2, agent]
+    term = np.stack([r[..., 1].max(2), r[..., 0].max(1)], 0)             # Eq. (3): (2, S, A)
+
+    def solve(reward):                                                   # reward (S, A, A)
+        q = np.zeros((S, A, A))
+        while True:
+            v = np.append(q.reshape(S, -1).max(1), 0.0)                  # v[-1]: terminal
+            new = reward + gamma * np.where(done, 0.0, v[nxt_k]).reshape(S, A, A)
+            if np.abs(new - q).max() < tol:
+                return new
+            q = new
+
+    paid = paid.reshape(S, A, A, 2)
+    q_tot = solve(paid.sum(-1))
+    shaped = [(1 - alpha) * paid[..., 0] + alpha * term[0][:, :, None],     # Eq. (1), agent 1
+              (1 - alpha) * paid[..., 1] + alpha * term[1][:, None, :]]     # ... and agent 2
+    q_ind = np.stack([solve(shaped[0]).max(2), solve(shaped[1]).max(1)])
+    return dict(states=states, q_tot=q_tot, q_ind=q_ind)
+
+
+def igm(tables: dict, tol: float = 1e-9) -> dict:
+    """Per state of theorem1_tables: `exists`, some pair of individually
+    greedy actions is jointly optimal (the IGM condition as the proof states
+    it); `every`, every such pair is (agents that break ties on their own
+    still act optimally together)."""
+    q_tot, q1, q2 = tables["q_tot"], *tables["q_ind"]
+    best1 = q1 >= q1.max(1, keepdims=True) - tol                         # (S, 5)
+    best2 = q2 >= q2.max(1, keepdims=True) - tol
+    optimal = q_tot >= q_tot.reshape(len(q_tot), -1).max(1)[:, None, None] - tol
+    greedy_pairs = best1[:, :, None] & best2[:, None, :]
+    return dict(exists=(greedy_pairs & optimal).any((1, 2)),
+                every=~(greedy_pairs & ~optimal).any((1, 2)))
 
 
 class ShapedEnv:

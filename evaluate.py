@@ -136,19 +136,26 @@ def run_instances(maps, starts, goals, policy, max_steps: int, conflict: str = "
 
 
 @torch.no_grad()
-def run_envs(envs: list, policy, progress: bool = False, desc: str = "") -> tuple:
+def run_envs(envs: list, policy, progress: bool = False, desc: str = "", *,
+             returns: bool = False, trace: list | None = None) -> tuple:
     """run_instances on environments already built (all with the same agent
-    count and step limit); they are stepped to their end."""
+    count and step limit); they are stepped to their end. `returns`: also the
+    team's raw return per instance (Table I rewards summed over agents and
+    steps). `trace`: a list that receives the (K, n, 2) positions before the
+    first step and after every step."""
     max_steps = envs[0].max_steps
     K, n = len(envs), envs[0].num_agents
     obs = np.stack([e.observe() for e in envs])                    # (K, n, 6, V, V)
     active = np.ones(K, bool)
     steps = np.full(K, max_steps)
     solved = np.zeros(K, bool)
+    team_return = np.zeros(K)
     net = None if isinstance(policy, str) else policy
     planners = [PIBT(e) for e in envs] if policy == "pibt" else None
     if net is not None:
         hidden = net.initial_hidden(K * n).view(K, n, -1)
+    if trace is not None:
+        trace.append(np.stack([e.positions for e in envs]))
     for t in tqdm(range(max_steps), disable=not progress, desc=desc, leave=False):
         live = np.flatnonzero(active)
         flat_obs = obs[live].reshape(-1, *obs.shape[2:])           # (k*n, 6, V, V)
@@ -162,14 +169,17 @@ def run_envs(envs: list, policy, progress: bool = False, desc: str = "") -> tupl
             hidden[live] = h.view(len(live), n, -1)
             actions = actions.reshape(len(live), n)
         for k, a in zip(live, actions):
-            obs[k], _, terminated, truncated, _ = envs[k].step(a)
+            obs[k], reward, terminated, truncated, _ = envs[k].step(a)
+            team_return[k] += reward.sum()
             if terminated:
                 steps[k], solved[k], active[k] = envs[k].t, True, False
             elif truncated:
                 active[k] = False
+        if trace is not None:
+            trace.append(np.stack([e.positions for e in envs]))
         if not active.any():
             break
-    return steps, solved
+    return (steps, solved, team_return) if returns else (steps, solved)
 
 
 @torch.no_grad()
@@ -211,7 +221,55 @@ def evaluate_file(path, policy, max_steps=None, conflict="paper", limit=None,
     return dict(file=str(path), size=size, agents=starts.shape[1], instances=len(maps),
                 max_steps=max_steps, success=float(solved.mean()),
                 average_steps=float(steps.mean()), lower_bound=bound,
-                seconds=round(time.perf_counter() - t0, 1))
+                seconds=round(time.perf_counter() - t0, 1),
+                steps=steps.tolist(), solved=solved.astype(int).tolist())
+
+
+def animate(obstacles, starts, goals, policies: dict, out, max_steps: int,
+            conflict: str = "paper", fps: int = 8, dpi: int = 80) -> int:
+    """A GIF (Pillow) of one instance under each policy side by side
+    ({title: policy}), drawn by env.render; a panel whose episode ended holds
+    its last frame. Returns the number of frames."""
+    import types
+    from matplotlib.animation import FuncAnimation, PillowWriter
+    from matplotlib.figure import Figure
+
+    runs = []
+    for title, policy in policies.items():
+        trace = []
+        env = make_envs([obstacles], [starts], [goals], max_steps, conflict)[0]
+        _, solved = run_envs([env], policy, trace=trace)
+        runs.append((title, env, [p[0] for p in trace], bool(solved[0])))
+    frames = max(len(trace) for _, _, trace, _ in runs)
+    fig = Figure(figsize=(4.0 * len(runs), 4.3))
+    fig.subplots_adjust(left=0.02, right=0.98, bottom=0.02, top=0.88, wspace=0.06)
+    axes = fig.subplots(1, len(runs), squeeze=False)[0]
+
+    def draw(t):
+        for ax, (title, env, trace, solved) in zip(axes, runs):
+            ax.clear()
+            last = min(t, len(trace) - 1)
+            state = types.SimpleNamespace(obstacles=env.obstacles, goals=env.goals,
+                                          positions=trace[last], num_agents=env.num_agents)
+            end = (" solved" if solved else " unsolved") if last == len(trace) - 1 else ""
+            E.render(state, ax, title=f"{title}\nt = {last}{end}")
+        return list(axes)
+
+    FuncAnimation(fig, draw, frames=frames).save(out, writer=PillowWriter(fps=fps), dpi=dpi)
+    return frames
+
+
+def _policy(name: str):
+    """(policy, table title, short label) for "greedy", "pibt" or a checkpoint path."""
+    if name == "greedy":
+        return "greedy", "greedy shortest-path follower", "greedy"
+    if name == "pibt":
+        return "pibt", "PIBT, centralised one-step planner (the prior's expert)", "PIBT"
+    from train import load_policy
+    net, cfg = load_policy(name)
+    return (net, f"{name} (term={cfg.term}, alpha={cfg.alpha:g}, preset={cfg.preset})",
+            f"{Path(name).name}: term {cfg.term}" + (f", alpha {cfg.alpha:g}"
+                                                     if cfg.term != "none" else ""))
 
 
 def print_table(rows, title):
@@ -258,15 +316,22 @@ def main(argv=None):
     p.add_argument("--limit", type=at_least(1), help="only the first N instances of each file")
     p.add_argument("--threads", type=at_least(1), default=2)
     p.add_argument("--json", help="write the results here")
+    p.add_argument("--gif", help="instead of evaluating: animate instance --index of the first "
+                                 "instance file under this policy and each --versus, side by side")
+    p.add_argument("--versus", action="append", metavar="POLICY",
+                   help="with --gif: another checkpoint, or greedy / pibt; may be repeated")
+    p.add_argument("--index", type=at_least(0), default=0, help="with --gif: which instance [0]")
     args = p.parse_args(argv)
+    if args.versus and not args.gif:
+        p.error("--versus goes with --gif")
     for size, agents in args.random or []:
         if 2 * agents > size * size:
             p.error(f"--random {size} {agents}: {agents} agents need {2 * agents} cells for their "
                     f"starts and goals, a {size}x{size} map has {size * size}")
-    if args.json:
-        out = Path(args.json)
-        if out.is_dir() or not out.parent.is_dir():
-            p.error(f"--json {out}: " + ("is a folder" if out.is_dir() else
+    for name, arg in (("--json", args.json), ("--gif", args.gif)):
+        out = Path(arg) if arg else None
+        if out is not None and (out.is_dir() or not out.parent.is_dir()):
+            p.error(f"{name} {out}: " + ("is a folder" if out.is_dir() else
                                          f"its folder {out.parent} does not exist"))
     torch.set_num_threads(args.threads)
 
@@ -275,17 +340,14 @@ def main(argv=None):
     else:
         jobs = [(path, None) for path in args.instances or
                 [E.testset_path(s, n) for s in args.sizes for n in E.TESTSET_AGENTS[s]]]
-    if args.policy == "greedy":
-        policy, title = "greedy", "greedy shortest-path follower"
-    elif args.policy == "pibt":
-        policy, title = "pibt", "PIBT, centralised one-step planner (the prior's expert)"
-    else:
-        from train import load_policy
-        try:
-            policy, cfg = load_policy(args.checkpoint)
-        except (ValueError, OSError) as err:
-            sys.exit(f"error: {err}")
-        title = f"{args.checkpoint} (term={cfg.term}, alpha={cfg.alpha:g}, preset={cfg.preset})"
+    try:
+        policy, title, label = _policy(args.checkpoint if args.policy == "network"
+                                       else args.policy)
+        versus = [_policy(name) for name in args.versus or []]
+    except (ValueError, OSError) as err:
+        sys.exit(f"error: {err}")
+    if args.gif:
+        return gif(args, jobs[0], [(policy, label)] + [(v[0], v[2]) for v in versus])
     rows = []
     for path, random in jobs:
         try:
@@ -301,6 +363,26 @@ def main(argv=None):
             Path(args.json).write_text(json.dumps(dict(policy=title, results=rows), indent=1))
         except OSError as err:
             sys.exit(f"error: cannot write --json {args.json} ({err.strerror or err})")
+
+
+def gif(args, job, policies: list):
+    """--gif: one instance of the first job under every policy."""
+    path, random = job
+    try:
+        maps, starts, goals = (E.load_instances(path) if random is None else E.generate_instances(
+            *random, E.TESTSET_SIZE, E.TESTSET_DENSITY, args.seed))
+    except (ValueError, OSError) as err:
+        sys.exit(f"error: {err}")
+    if args.index >= len(maps):
+        sys.exit(f"error: --index {args.index}: {path} holds {len(maps)} instances")
+    size = maps.shape[1]
+    max_steps = args.max_steps or E.TESTSET_MAX_STEPS.get(size, 256)
+    titles = {}
+    for policy, label in policies:
+        titles[label if label not in titles else f"{label} #{len(titles) + 1}"] = policy
+    frames = animate(maps[args.index], starts[args.index], goals[args.index], titles, args.gif,
+                     max_steps, args.conflict)
+    print(f"{args.gif}: {Path(path).name} instance {args.index}, {frames} frames")
 
 
 if __name__ == "__main__":

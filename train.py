@@ -56,6 +56,9 @@ class Config:
     """the preset this config started from (informational)"""
     seed: int = 0
     """seeds numpy (instances, exploration, replay sampling) and torch (weights)"""
+    init: str = ""
+    """policy.pt or checkpoint.pt whose weights start the run (fine-tuning, as
+    tune_alpha.py does); empty: fresh weights"""
     # -- reward (paper §IV)
     term: str = "max"
     """CoRS term: max (Eq. 5, the paper's), average (Eq. 2), none (plain DHC)"""
@@ -191,7 +194,8 @@ PRIORS = ("none", "greedy", "pibt")
 # tuple of choices, or (test, description). A new field adds its line here.
 CONFIG_RULES = {
     "preset": (lambda v: v in PRESETS, "a preset name"),
-    "seed": ">= 0", "term": cors.TERMS, "alpha": "[0, 1]", "conflict": CONFLICT_RULES,
+    "seed": ">= 0", "init": (lambda v: True, "a path"), "term": cors.TERMS, "alpha": "[0, 1]",
+    "conflict": CONFLICT_RULES,
     "channels": ">= 1", "hidden": ">= 1",
     "start_agents": ">= 1", "start_size": ">= 2", "max_agents": ">= 1", "max_size": ">= 2",
     "size_step": ">= 1", "unlock_success": "(0, 1]", "unlock_window": ">= 1",
@@ -325,6 +329,7 @@ class Episode:
     horizon: np.ndarray     # (L,) int: m = min(n_step, L - t), where the bootstrap obs is
     view_shape: tuple
     expert: np.ndarray = None   # (L, n) uint8: bit a set where the prior's expert approves action a
+    alt_returns: dict = None    # {term: (L, n) float32}: the n-step returns under other terms (twins)
 
     @property
     def steps(self):
@@ -411,6 +416,7 @@ class Replay:
         boot_at = np.zeros((S, n_total), np.int64)
         expert = np.zeros((S, n_total), np.uint8)  # 0: no label
         hidden = np.zeros((n_total, chunks[0][0].hidden.shape[2]), np.float32)
+        alt = {name: np.zeros((S, n_total), np.float32) for name in chunks[0][0].alt_returns or {}}
         col = 0
         for ep, start in chunks:
             n, L = ep.actions.shape[1], ep.steps
@@ -428,6 +434,8 @@ class Replay:
             trained[kt, cols] = True
             actions[kt, cols] = ep.actions[t]
             returns[kt, cols] = ep.returns[t]
+            for name, r in alt.items():
+                r[kt, cols] = ep.alt_returns[name][t]
             bootstrap[kt, cols] = ep.bootstrap[t, None]
             boot_at[kt, cols] = (kt + ep.horizon[t])[:, None]
             if ep.expert is not None:
@@ -436,7 +444,8 @@ class Replay:
         obs = np.unpackbits(obs, axis=-1, count=int(np.prod(view))).reshape(S, n_total, *view)
         return dict(obs=obs, comm=comm, valid=valid, trained=trained, actions=actions,
                     returns=returns, bootstrap=bootstrap, boot_at=boot_at, hidden=hidden,
-                    expert=expert, agents=np.array([ep.actions.shape[1] for ep, _ in chunks]))
+                    expert=expert, agents=np.array([ep.actions.shape[1] for ep, _ in chunks]),
+                    **{f"returns_{name}": r for name, r in alt.items()})
 
     def state_dict(self):
         return {"episodes": [dataclasses.asdict(e) for e in self.episodes],
@@ -463,8 +472,11 @@ class Actors:
     their agents; finished episodes go to the replay."""
 
     def __init__(self, cfg: Config, net: Network, curriculum: Curriculum,
-                 rng: np.random.Generator):
+                 rng: np.random.Generator, terms: tuple = ()):
+        """`terms`: also store each episode's n-step returns under these CoRS
+        terms (Episode.alt_returns), for learners that share this data."""
         self.cfg, self.net, self.curriculum, self.rng = cfg, net, curriculum, rng
+        self.terms = tuple(terms)
         self.eps = epsilons(cfg.num_envs)
         self.rewards = Rewards()
         self.slots = [self._new_episode() for _ in range(cfg.num_envs)]
@@ -516,9 +528,14 @@ class Actors:
             rec["hidden"].append(s["hidden"])
             rec["comm"].append(s["comm"])
             rec["actions"].append(actions)
+            before = env.positions
+            if "max" in self.terms:          # Eq. (5) from the state before the step
+                rec["term_max"].append(cors.max_neighbour_term(env.env, actions))
             obs, shaped, terminated, truncated, info = env.step(actions)
             rec["rewards"].append(shaped)
             rec["raw"].append(info["raw_rewards"])
+            if "average" in self.terms:      # Eq. (2) over the others' actual rewards
+                rec["term_average"].append(cors.average_term(info["raw_rewards"], before))
             s["obs"], s["hidden"] = obs, new_hidden[col:col + n]
             col += n
             if terminated or truncated:
@@ -563,15 +580,21 @@ class Actors:
         hidden = torch.stack(rec["hidden"] + [s["hidden"]]).cpu().numpy()
         rewards = np.stack(rec["rewards"]).astype(np.float32)
         returns, bootstrap, horizon = n_step_targets(rewards, terminated, cfg.n_step, cfg.gamma)
+        alt, raw = {}, np.stack(rec["raw"])
+        for name in self.terms:
+            shaped = raw if name == "none" else cors.shape(raw, np.stack(rec[f"term_{name}"]),
+                                                           cfg.alpha)
+            alt[name] = n_step_targets(shaped.astype(np.float32), terminated, cfg.n_step,
+                                       cfg.gamma)[0]
         replay.add(Episode(
             obs=np.packbits(obs.reshape(*obs.shape[:2], -1), axis=-1),
             hidden=hidden.astype(np.float16), comm=np.stack(rec["comm"] + [near]).astype(np.int8),
             actions=np.stack(rec["actions"]).astype(np.int8), returns=returns,
             bootstrap=bootstrap, horizon=horizon, view_shape=obs.shape[2:],
-            expert=np.stack(rec["expert"]) if rec["expert"] else None))
+            expert=np.stack(rec["expert"]) if rec["expert"] else None, alt_returns=alt or None))
         unlocked = [] if demo else self.curriculum.record(s["setting"], terminated)
         return dict(setting=s["setting"], success=terminated, demo=demo, steps=len(rewards),
-                    raw_return=float(np.stack(rec["raw"]).sum(0).mean()),
+                    raw_return=float(raw.sum(0).mean()),
                     shaped_return=float(rewards.sum(0).mean()), unlocked=unlocked)
 
 
@@ -595,27 +618,21 @@ class Learner:
         self.sched = torch.optim.lr_scheduler.MultiStepLR(self.opt, milestones, gamma=0.5)
         self.updates = 0
 
-    def update(self, replay: Replay, rng: np.random.Generator) -> dict:
+    def update(self, replay: Replay, rng: np.random.Generator, sample: tuple | None = None,
+               returns: str = "returns") -> dict:
+        """One step on a batch drawn from `replay`, or on `sample` (idx,
+        weight, batch) as Replay.sample gives it (twin learners share one);
+        `returns` names the batch's return column that the targets use."""
         cfg = self.cfg
-        idx, weight, b = replay.sample(rng, cfg.batch_size)
-        agents = b.pop("agents")
-        t = {k: torch.from_numpy(v).to(self.device) for k, v in b.items()}
-        obs, comm, valid = t["obs"].float(), t["comm"], t["valid"]
-        B, T = cfg.burn_in, cfg.seq_len
-        with torch.no_grad():
-            _, h = self.net.sequence(obs[:B], t["hidden"], comm[:B], valid[:B])   # burn-in
-            q_next, _ = self.target.sequence(obs, t["hidden"], comm, valid)        # (S, N, 5)
-            best_next = q_next.max(-1).values.gather(0, t["boot_at"])              # (S, N)
-            y = (t["returns"] + t["bootstrap"] * best_next)[B:B + T]               # (T, N)
-        q, _ = self.net.sequence(obs[B:B + T], h, comm[B:B + T], valid[B:B + T])  # (T, N, 5)
-        q_taken = q.gather(-1, t["actions"][B:B + T, :, None])[..., 0]            # (T, N)
-        mask = t["trained"][B:B + T].float()
+        idx, weight, b = sample if sample is not None else replay.sample(rng, cfg.batch_size)
+        agents = b["agents"]
+        q, q_taken, y, mask, obs, expert = self.td(b, returns)
         w = torch.from_numpy(np.repeat(weight, agents)).float().to(self.device)    # (N,)
         loss = (F.huber_loss(q_taken, y, reduction="none") * mask * w).sum() / mask.sum()
         prior = torch.zeros(())
         if cfg.prior != "none":
-            crowded = obs[B:B + T, :, 0].flatten(2).any(-1)                      # (T, N)
-            prior = margin_loss(q, t["expert"][B:B + T], cfg.prior_margin)
+            crowded = obs[:, :, 0].flatten(2).any(-1)                             # (T, N)
+            prior = margin_loss(q, expert, cfg.prior_margin)
             prior_w = torch.where(crowded, cfg.prior_crowded_weight, cfg.prior_weight)
             prior = (prior * prior_w * mask).sum() / mask.sum()
             loss = loss + prior
@@ -634,8 +651,33 @@ class Learner:
         td_mean = np.add.reduceat(err.sum(0), cols[:-1]) / np.maximum(
             np.add.reduceat(mask.sum(0).cpu().numpy(), cols[:-1]), 1)
         replay.update(idx, td_max, td_mean)
-        return dict(loss=loss.item(), prior=prior.item(), q=q_taken.detach().mean().item(),
+        return dict(loss=loss.item(), prior=prior.item(), td_loss=loss.item() - prior.item(),
+                    q=q_taken.detach().mean().item(),
                     grad_norm=float(grad_norm), targets=int(mask.sum().item()))
+
+    def td(self, b: dict, returns: str = "returns") -> tuple:
+        """Q (T, N, 5), Q of the taken actions (T, N), their targets y (T, N),
+        the mask of steps with a target, the observations and expert labels
+        of those T steps, for one collated batch `b`."""
+        cfg = self.cfg
+        t = {k: torch.from_numpy(v).to(self.device) for k, v in b.items() if k != "agents"}
+        obs, comm, valid = t["obs"].float(), t["comm"], t["valid"]
+        B, T = cfg.burn_in, cfg.seq_len
+        with torch.no_grad():
+            _, h = self.net.sequence(obs[:B], t["hidden"], comm[:B], valid[:B])   # burn-in
+            q_next, _ = self.target.sequence(obs, t["hidden"], comm, valid)        # (S, N, 5)
+            best_next = q_next.max(-1).values.gather(0, t["boot_at"])              # (S, N)
+            y = (t[returns] + t["bootstrap"] * best_next)[B:B + T]                 # (T, N)
+        q, _ = self.net.sequence(obs[B:B + T], h, comm[B:B + T], valid[B:B + T])  # (T, N, 5)
+        q_taken = q.gather(-1, t["actions"][B:B + T, :, None])[..., 0]            # (T, N)
+        return (q, q_taken, y, t["trained"][B:B + T].float(), obs[B:B + T],
+                t["expert"][B:B + T])
+
+    @torch.no_grad()
+    def held_out_mse(self, b: dict, returns: str = "returns") -> float:
+        """Unweighted mean squared TD error on a fixed batch never trained on."""
+        _, q_taken, y, mask, _, _ = self.td(b, returns)
+        return float((((y - q_taken) ** 2) * mask).sum() / mask.sum())
 
     def state_dict(self):
         return {"net": self.net.state_dict(), "target": self.target.state_dict(),
@@ -738,6 +780,15 @@ def load_policy(path, device="cpu") -> tuple:
     return net.to(device).eval(), cfg
 
 
+def start_from(net: Network, path):
+    """Copy the weights of the policy in `path` into `net` (same architecture)."""
+    source, _ = load_policy(path)
+    if source.config != net.config:
+        raise ValueError(f"--init {path}: its network {source.config} differs from this run's "
+                         f"{net.config}")
+    net.load_state_dict(source.state_dict())
+
+
 def _config_fields(saved: dict) -> dict:
     if not isinstance(saved, dict):
         raise ValueError(f"a saved config must be a dict of fields, got {type(saved).__name__}")
@@ -770,13 +821,17 @@ class Validation:
     def columns(self) -> list:
         return [f"val{n}_{k}" for n in self.sets for k in ("success", "steps")]
 
-    def __call__(self, net: Network) -> dict:
+    def __call__(self, net: Network, returns: bool = False) -> dict:
+        """val<n>_success, val<n>_steps per agent count n; `returns`: also
+        val<n>_return, the raw team return per agent (Table I rewards)."""
         row = {}
         for n, envs in self.envs.items():
             for e in envs:
                 e.reset()
-            steps, solved = evaluate.run_envs(envs, net)
+            steps, solved, team = evaluate.run_envs(envs, net, returns=True)
             row[f"val{n}_success"], row[f"val{n}_steps"] = solved.mean(), steps.mean()
+            if returns:
+                row[f"val{n}_return"] = team.mean() / n
         return row
 
 
@@ -958,6 +1013,8 @@ def train(cfg: Config | None = None, out=None, progress: bool = True, echo=None,
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     net = Network(cfg.model_config()).to(device)
+    if cfg.init and state is None:
+        start_from(net, cfg.init)
     learner, replay, curriculum = Learner(cfg, net, device), Replay(cfg), Curriculum(cfg)
     counters = dict(env_steps=0, agent_steps=0, episodes=0, wall_s=0.0)
     if state is not None:
@@ -1031,6 +1088,73 @@ def train(cfg: Config | None = None, out=None, progress: bool = True, echo=None,
         plot_log(out / "log.csv", out / "curves.png")
     return dict(out=out, counters=counters, curriculum=curriculum.success(),
                 updates=learner.updates)
+
+
+def train_twins(cfg: Config, behaviour, terms=("average", "max"), held_out_agents: int = 512,
+                log_every: int = 25, progress: bool = True) -> dict:
+    """Learners that differ only in their CoRS term, on one data stream
+    (notebook 02, the paper's Fig. 4 without the confound of different data):
+    a frozen `behaviour` policy (policy.pt) acts with the actors' epsilons and
+    fills one replay whose episodes carry the n-step returns under every term;
+    every update draws one batch, uniformly (prio_alpha = 0), and each learner
+    takes a step on it toward its own targets. All learners start from the
+    same weights (`cfg.init`, or fresh from `cfg.seed`). A held-out batch of
+    `held_out_agents` agent-sequences, collected first and never trained on,
+    gives each learner's unweighted mean squared TD error. Returns {"log":
+    {column: array}, "learners": {term: Learner}}; columns: update, and per
+    term <term>_loss (the TD loss of the interval, as trained), <term>_held_out,
+    <term>_val_success / _val_return (its greedy policy on cfg's validation)."""
+    cfg = dataclasses.replace(cfg, prio_alpha=0.0).check()
+    torch.set_num_threads(cfg.threads)
+    device = resolve_device(cfg.device)
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    actor_net, _ = load_policy(behaviour, device)
+    if actor_net.config != cfg.model_config():
+        raise ValueError(f"the behaviour policy's network {actor_net.config} differs from the "
+                         f"learners' {cfg.model_config()}")
+    start = Network(cfg.model_config()).to(device)
+    if cfg.init:
+        start_from(start, cfg.init)
+    learners = {}
+    for name in terms:
+        net = Network(cfg.model_config()).to(device)
+        net.load_state_dict(start.state_dict())
+        learners[name] = Learner(cfg, net, device)
+    actors = Actors(cfg, actor_net, Curriculum(cfg), rng, terms=terms)
+    held, replay = Replay(cfg), Replay(cfg)
+    while held.agent_steps < 4 * held_out_agents * cfg.seq_len:
+        actors.step(held)
+    held_batch = held.sample(rng, held_out_agents)[2]
+    validation = Validation(cfg) if cfg.eval_every else None
+    log = collections.defaultdict(list)
+    losses = collections.defaultdict(list)
+    bar = tqdm(total=cfg.updates, disable=not progress, desc="twins", unit="upd")
+    for u in range(1, cfg.updates + 1):
+        collected = 0
+        while collected < cfg.agent_steps_per_update or replay.agent_steps < cfg.learning_starts:
+            collected += actors.step(replay)[0]
+        sample = replay.sample(rng, cfg.batch_size)
+        for name, learner in learners.items():
+            losses[name].append(learner.update(replay, rng, sample, f"returns_{name}")["td_loss"])
+        bar.update(1)
+        if u % log_every == 0 or u == cfg.updates:
+            log["update"].append(u)
+            for name, learner in learners.items():
+                log[f"{name}_loss"].append(float(np.mean(losses[name])))
+                log[f"{name}_held_out"].append(learner.held_out_mse(held_batch,
+                                                                    f"returns_{name}"))
+                if validation and (u % cfg.eval_every == 0 or u == cfg.updates):
+                    row = validation(learner.net, returns=True)
+                    n = cfg.val_agents[0]
+                    log[f"{name}_val_success"].append(row[f"val{n}_success"])
+                    log[f"{name}_val_return"].append(row[f"val{n}_return"])
+                elif validation:
+                    log[f"{name}_val_success"].append(float("nan"))
+                    log[f"{name}_val_return"].append(float("nan"))
+            losses.clear()
+    bar.close()
+    return dict(log={k: np.array(v) for k, v in log.items()}, learners=learners)
 
 
 def summarize(interval: dict, learner: Learner, curriculum: Curriculum, counters: dict) -> dict:

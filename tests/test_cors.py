@@ -219,9 +219,26 @@ def test_term_spread():
     spread_avg = C.term_spread(env, busy, R, 200, rng=0)
     spread_max = C.term_spread(env, busy, R, 200, term="max", rng=0)
     assert spread_avg.std() > 0.01 and np.ptp(spread_max) == 0
+    joint = np.random.default_rng(3).integers(0, 5, 10)
+    joint[busy] = R
+    assert spread_max[0] == C.max_neighbour_term(env, joint)[busy]   # recomputed, not assumed
+    # others on their shortest paths: no spread when they never explore, some when they do
+    assert np.ptp(C.term_spread(env, busy, R, 50, rng=0, epsilon=0.0)) == 0
+    assert C.term_spread(env, busy, R, 400, rng=0, epsilon=0.4).std() > 0
     assert (env.positions == before).all()
+    with pytest.raises(ValueError, match="epsilon"):
+        C.term_spread(env, 0, 0, epsilon=2)
     with pytest.raises(ValueError, match="term"):
         C.term_spread(env, 0, 0, term="exact")
+
+
+def test_predicted_extra_loss_of_a_noisy_term():
+    # 1/2 alpha^2 (1 + gamma^2) Var with 2-step returns (issue 10's numbers: ~1e-4 at 0.1675)
+    assert C.predicted_extra_loss(0.063, 0.1675) == pytest.approx(0.5 * 0.1675 ** 2 * (1 + 0.99 ** 2)
+                                                                * 0.063 ** 2)
+    assert 1e-4 < C.predicted_extra_loss(0.063, 0.1675) < 1.2e-4
+    assert C.predicted_extra_loss(0.0, 0.5) == 0
+    assert C.predicted_extra_loss(0.1, 0.5, n_step=1) == pytest.approx(0.5 * 0.25 * 0.01)
 
 
 def test_neighbour_pairs_match_neighbours():
@@ -232,3 +249,41 @@ def test_neighbour_pairs_match_neighbours():
     got[i, j] = True
     np.testing.assert_array_equal(got, want)
     assert len(i) == want.sum()
+
+
+CORRIDOR_WITH_POCKET = """
+....
+#.##
+"""
+
+
+def test_theorem1_igm_on_a_map_solved_exactly():
+    grid, _, _ = E.parse_map(CORRIDOR_WITH_POCKET)
+    env = E.GridEnv(grid, [[0, 0], [0, 3]], [[0, 3], [0, 0]])
+    half, selfish = C.theorem1_tables(env, 0.5), C.theorem1_tables(env, 0.0)
+    assert len(half["states"]) == 5 * 4 - 1             # ordered pairs of free cells, minus the goal state
+    # alpha = 1/2: in every state each agent's greedy action is part of a jointly optimal action
+    assert C.igm(half)["every"].all()
+    # alpha = 0: in some states an agent's own optimum assumes the other yields, and they clash
+    assert not C.igm(selfish)["every"].all() and C.igm(selfish)["exists"].all()
+
+
+def test_theorem1_tables_use_the_exact_term():
+    grid, _, _ = E.parse_map(CORRIDOR_WITH_POCKET)
+    env = E.GridEnv(grid, [[0, 0], [0, 3]], [[0, 3], [0, 0]])
+    alpha = 0.3
+    t = C.theorem1_tables(env, alpha, gamma=0.0)       # gamma 0: Q is the one-step reward
+    for k in (0, 7, 15):
+        state = t["states"][k]
+        probe = E.GridEnv(grid, state, env.goals)
+        for a1 in range(5):
+            # agent 1's shaped Q with gamma 0: max over a2 of Eq. (1) with the exact term (Eq. 3)
+            want = -np.inf
+            for a2 in range(5):
+                probe.reset()
+                _, raw, done, _, _ = probe.step([a1, a2])
+                term = C.exact_term(E.GridEnv(grid, state, env.goals), [a1, a2])[0]
+                want = max(want, C.shape(raw[:1], [term], alpha)[0])
+            assert t["q_ind"][0, k, a1] == pytest.approx(want)
+    with pytest.raises(ValueError, match="two agents"):
+        C.theorem1_tables(E.GridEnv(grid, [[0, 0], [0, 1], [0, 2]], [[0, 3], [1, 1], [0, 0]]), 0.5)

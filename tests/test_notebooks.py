@@ -1,4 +1,5 @@
-"""Both notebooks execute top to bottom (notebook 02 in its quick setting)."""
+"""Every notebook executes top to bottom (notebook 02 in its quick setting;
+notebook 03 only reads results/)."""
 import os
 
 import nbformat
@@ -12,7 +13,7 @@ NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
 
 def test_there_are_notebooks():
     assert [p.name for p in NOTEBOOKS] == ["01_worked_examples.ipynb",
-                                           "02_instability_and_loss.ipynb"]
+                                           "02_instability_and_loss.ipynb", "03_results.ipynb"]
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)

@@ -285,3 +285,113 @@ def test_kill_and_resume_reproduce_the_uninterrupted_run(tmp_path, monkeypatch):
     assert a.keys() == b.keys() and a["update"].tolist() == [2, 4, 6, 8]
     for k in sorted(set(a) - timing):
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+# ---------------------------------------------------------------- issue 9 pieces
+
+def test_init_starts_from_a_policys_weights(tmp_path):
+    a = T.train(tiny(updates=2), out=tmp_path / "a", progress=False, echo=lambda s: None)
+    net_a, _ = T.load_policy(a["out"] / "policy.pt")
+    cfg = tiny(updates=0, seed=5, init=str(a["out"] / "policy.pt"))
+    b = T.train(cfg, out=tmp_path / "b", progress=False, echo=lambda s: None)
+    net_b, _ = T.load_policy(b["out"] / "policy.pt")
+    for (k, x), y in zip(net_a.state_dict().items(), net_b.state_dict().values()):
+        assert torch.equal(x, y), k
+    fresh = T.train(tiny(updates=0, seed=5), out=tmp_path / "c", progress=False,
+                    echo=lambda s: None)
+    net_c, _ = T.load_policy(fresh["out"] / "policy.pt")
+    assert not torch.equal(net_c.advantage.weight, net_a.advantage.weight)
+    wider = tiny(updates=0, channels=16, init=str(a["out"] / "policy.pt"))
+    with pytest.raises(ValueError, match="--init .* differs"):
+        T.train(wider, out=tmp_path / "d", progress=False, echo=lambda s: None)
+
+
+def test_evaluation_keeps_every_instance_and_the_team_return():
+    path = E.testset_path(40, 4)
+    row = evaluate.evaluate_file(path, "greedy", limit=6)
+    assert len(row["steps"]) == len(row["solved"]) == 6
+    assert np.mean(row["steps"]) == pytest.approx(row["average_steps"])
+    assert np.mean(row["solved"]) == pytest.approx(row["success"])
+    # two agents, one step from their goals: the finishing step pays each 3 (Table I)
+    grid = np.zeros((1, 2, 2), np.uint8)
+    trace = []
+    envs = evaluate.make_envs(grid, np.array([[[0, 0], [1, 1]]]), np.array([[[0, 1], [1, 0]]]), 5)
+    steps, solved, ret = evaluate.run_envs(envs, "greedy", returns=True, trace=trace)
+    assert steps.tolist() == [1] and ret.tolist() == pytest.approx([6.0])
+    assert [t[0].tolist() for t in trace] == [[[0, 0], [1, 1]], [[0, 1], [1, 0]]]
+
+
+def test_gif_of_one_instance_under_two_policies(tmp_path):
+    out = tmp_path / "a.gif"
+    done = subprocess.run([sys.executable, "evaluate.py", "--gif", str(out), "--policy", "greedy",
+                           "--versus", "pibt", "--random", "10", "2", "--index", "1"],
+                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    from PIL import Image
+    with Image.open(out) as im:
+        assert im.n_frames >= 2 and im.size[0] > im.size[1]      # two panels side by side
+    bad = subprocess.run([sys.executable, "evaluate.py", "--gif", str(out), "--policy", "greedy",
+                          "--random", "10", "2", "--index", "500"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert bad.returncode != 0 and "--index 500" in bad.stderr
+    bad = subprocess.run([sys.executable, "evaluate.py", "--versus", "pibt"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert bad.returncode != 0 and "--versus goes with --gif" in bad.stderr
+
+
+def test_tune_alpha_moves_alpha_by_the_finite_difference(tmp_path):
+    import tune_alpha
+    start = T.train(tiny(updates=2), out=tmp_path / "start", progress=False, echo=lambda s: None)
+    rows = tune_alpha.tune(str(start["out"] / "policy.pt"), alpha=0.2, iterations=2, updates=2,
+                           eps=0.1, step=0.5, max_move=0.05, tol=0.0, out=tmp_path / "tune",
+                           workers=1, val_agents=(1, 2), echo=lambda s: None,
+                           learning_starts=100)
+    assert len(rows) == 2 and rows[0]["alpha"] == 0.2
+    for r in rows:
+        assert 0.025 <= abs(r["u"]) <= 0.1
+        assert r["dJ_dalpha"] == pytest.approx((r["J_alpha_u"] - r["J_alpha"]) / r["u"], abs=1e-3)
+        move = np.clip(0.5 * r["dJ_dalpha"], -0.05, 0.05)
+        assert r["next_alpha"] == pytest.approx(np.clip(r["alpha"] + move, 0, 1), abs=1e-4)
+    assert rows[1]["alpha"] == rows[0]["next_alpha"]
+    cfg = json.loads((tmp_path / "tune" / "1_alpha" / "config.json").read_text())
+    assert cfg["init"] == str(tmp_path / "tune" / "0_alpha" / "policy.pt")
+    assert cfg["lr"] == 1e-5 and cfg["term"] == "max" and cfg["alpha"] == rows[1]["alpha"]
+
+
+def test_twin_learners_share_every_batch_and_differ_only_in_the_target(tmp_path):
+    start = T.train(tiny(updates=2), out=tmp_path / "start", progress=False, echo=lambda s: None)
+    policy = str(start["out"] / "policy.pt")
+    cfg = tiny(updates=6, init=policy, alpha=0.5, learning_starts=200, eval_every=6,
+               val_agents=(2,), val_instances=3, start_agents=3, start_size=6, max_size=6,
+               curriculum=False)
+    out = T.train_twins(cfg, policy, terms=("average", "max", "none"), held_out_agents=16,
+                        log_every=3, progress=False)
+    log, learners = out["log"], out["learners"]
+    assert log["update"].tolist() == [3, 6]
+    for name in ("average", "max", "none"):
+        assert np.isfinite(log[f"{name}_loss"]).all() and np.isfinite(log[f"{name}_held_out"]).all()
+        assert np.isnan(log[f"{name}_val_success"][0]) and 0 <= log[f"{name}_val_success"][1] <= 1
+        assert learners[name].updates == 6
+    # same start, same batches, different targets: different weights after training
+    w = {k: l.net.advantage.weight for k, l in learners.items()}
+    assert not torch.equal(w["average"], w["max"]) and not torch.equal(w["max"], w["none"])
+
+
+def test_alternative_returns_follow_eq1_from_the_stored_terms():
+    cfg = tiny(alpha=0.5, start_agents=3, start_size=6, max_size=6, curriculum=False)
+    net = T.Network(cfg.model_config())
+    rng = np.random.default_rng(0)
+    actors = T.Actors(cfg, net, T.Curriculum(cfg), rng, terms=("max", "average", "none"))
+    replay = T.Replay(cfg)
+    while not replay.episodes:
+        actors.step(replay)
+    ep = replay.episodes[0]
+    # the actors' own term is max: its alternative returns are the stored ones
+    assert set(ep.alt_returns) == {"max", "average", "none"}
+    assert ep.alt_returns["none"].shape == ep.returns.shape
+    b = replay._collate([(ep, 0)])
+    for name in ep.alt_returns:
+        assert f"returns_{name}" in b
+    assert cfg.term == "max"
+    np.testing.assert_allclose(ep.alt_returns["max"], ep.returns, rtol=1e-6)
+    assert not np.allclose(ep.alt_returns["average"], ep.alt_returns["none"])
