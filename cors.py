@@ -246,6 +246,8 @@ def theorem1_tables(env: GridEnv, alpha: float, gamma: float = 0.99, tol: float 
     if env.num_agents != 2:
         raise ValueError(f"theorem1_tables solves two agents, the env has {env.num_agents}")
     alpha = _as_alpha(alpha)
+    if not (_is_real(gamma) and 0 <= gamma < 1):
+        raise ValueError(f"gamma must be in [0, 1) for value iteration to converge, got {gamma!r}")
     free = np.argwhere(~env.obstacles)
     pairs = np.array([(a, b) for a in range(len(free)) for b in range(len(free)) if a != b])
     states = free[pairs]                                                 # (S, 2, 2)

@@ -285,5 +285,7 @@ def test_theorem1_tables_use_the_exact_term():
                 term = C.exact_term(E.GridEnv(grid, state, env.goals), [a1, a2])[0]
                 want = max(want, C.shape(raw[:1], [term], alpha)[0])
             assert t["q_ind"][0, k, a1] == pytest.approx(want)
+    with pytest.raises(ValueError, match="gamma"):
+        C.theorem1_tables(env, 0.5, gamma=1.0)
     with pytest.raises(ValueError, match="two agents"):
         C.theorem1_tables(E.GridEnv(grid, [[0, 0], [0, 1], [0, 2]], [[0, 3], [1, 1], [0, 0]]), 0.5)
