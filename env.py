@@ -29,6 +29,12 @@ TESTSET_SEED = 20240601
 TESTSET_DIR = Path(__file__).resolve().parent / "testsets"
 TESTSET_AGENTS = {40: (4, 8, 16, 32, 64), 80: (4, 8, 16, 32, 64, 128)}  # paper §V
 TESTSET_MAX_STEPS = {40: 256, 80: 386}
+
+
+def step_limit(size: int) -> int:
+    """The test protocol's episode limit on a size x size map (256 elsewhere)."""
+    return TESTSET_MAX_STEPS.get(size, 256)
+
 TESTSET_SIZE = 200
 TESTSET_DENSITY = 0.3
 

@@ -213,7 +213,7 @@ def evaluate_file(path, policy, max_steps=None, conflict="paper", limit=None,
         maps, starts, goals = maps[:limit], starts[:limit], goals[:limit]
     size = maps.shape[1]
     if max_steps is None:
-        max_steps = E.TESTSET_MAX_STEPS.get(size, 256)
+        max_steps = E.step_limit(size)
     t0 = time.perf_counter()
     envs = make_envs(maps, starts, goals, max_steps, conflict, where=str(path))
     bound = lower_bound(envs)
@@ -270,6 +270,14 @@ def _policy(name: str):
     return (net, f"{name} (term={cfg.term}, alpha={cfg.alpha:g}, preset={cfg.preset})",
             f"{Path(name).name}: term {cfg.term}" + (f", alpha {cfg.alpha:g}"
                                                      if cfg.term != "none" else ""))
+
+
+def job_instances(path, random, seed: int) -> tuple:
+    """(maps, starts, goals) of one job: the file at `path`, or with `random`
+    = (size, agents), fresh instances made like the test sets from `seed`."""
+    if random is None:
+        return E.load_instances(path)
+    return E.generate_instances(*random, E.TESTSET_SIZE, E.TESTSET_DENSITY, seed)
 
 
 def print_table(rows, title):
@@ -351,10 +359,9 @@ def main(argv=None):
     rows = []
     for path, random in jobs:
         try:
-            instances = None if random is None else E.generate_instances(
-                *random, E.TESTSET_SIZE, E.TESTSET_DENSITY, args.seed)
             rows.append(evaluate_file(path, policy, args.max_steps, args.conflict, args.limit,
-                                      progress=sys.stderr.isatty(), instances=instances))
+                                      progress=sys.stderr.isatty(),
+                                      instances=job_instances(path, random, args.seed)))
         except (ValueError, OSError) as err:
             sys.exit(f"error: {err}")
     print_table(rows, title)
@@ -369,14 +376,12 @@ def gif(args, job, policies: list):
     """--gif: one instance of the first job under every policy."""
     path, random = job
     try:
-        maps, starts, goals = (E.load_instances(path) if random is None else E.generate_instances(
-            *random, E.TESTSET_SIZE, E.TESTSET_DENSITY, args.seed))
+        maps, starts, goals = job_instances(path, random, args.seed)
     except (ValueError, OSError) as err:
         sys.exit(f"error: {err}")
     if args.index >= len(maps):
         sys.exit(f"error: --index {args.index}: {path} holds {len(maps)} instances")
-    size = maps.shape[1]
-    max_steps = args.max_steps or E.TESTSET_MAX_STEPS.get(size, 256)
+    max_steps = args.max_steps or E.step_limit(maps.shape[1])
     titles = {}
     for policy, label in policies:
         titles[label if label not in titles else f"{label} #{len(titles) + 1}"] = policy

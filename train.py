@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import collections
 import contextlib
+import copy
 import csv
 import dataclasses
 import io
@@ -38,7 +39,7 @@ from tqdm import tqdm
 
 import cors
 import evaluate
-from env import (CONFLICT_RULES, TESTSET_DENSITY, TESTSET_MAX_STEPS, GridEnv, Rewards, _is_real,
+from env import (CONFLICT_RULES, TESTSET_DENSITY, GridEnv, Rewards, _is_real, step_limit,
                  generate_instances, random_instance)
 from model import ModelConfig, Network, comm_neighbours
 
@@ -780,13 +781,17 @@ def load_policy(path, device="cpu") -> tuple:
     return net.to(device).eval(), cfg
 
 
-def start_from(net: Network, path):
-    """Copy the weights of the policy in `path` into `net` (same architecture)."""
-    source, _ = load_policy(path)
-    if source.config != net.config:
-        raise ValueError(f"--init {path}: its network {source.config} differs from this run's "
-                         f"{net.config}")
-    net.load_state_dict(source.state_dict())
+def initial_network(cfg: Config, device, init: bool = True) -> Network:
+    """The run's network: fresh weights (torch's seed), or with `init`, those
+    of the policy in cfg.init when it names one (same architecture)."""
+    net = Network(cfg.model_config()).to(device)
+    if init and cfg.init:
+        source, _ = load_policy(cfg.init)
+        if source.config != net.config:
+            raise ValueError(f"--init {cfg.init}: its network {source.config} differs from this "
+                             f"run's {net.config}")
+        net.load_state_dict(source.state_dict())
+    return net
 
 
 def _config_fields(saved: dict) -> dict:
@@ -812,7 +817,7 @@ class Validation:
     curve that chooses recipes. Test sets are never used for that."""
 
     def __init__(self, cfg: Config):
-        self.max_steps = TESTSET_MAX_STEPS.get(cfg.val_size, 256)
+        self.max_steps = step_limit(cfg.val_size)
         self.sets = {n: generate_instances(cfg.val_size, n, cfg.val_instances, TESTSET_DENSITY,
                                            cfg.val_seed) for n in cfg.val_agents}
         self.envs = {n: evaluate.make_envs(*instances, self.max_steps)   # BFS maps once
@@ -1012,9 +1017,7 @@ def train(cfg: Config | None = None, out=None, progress: bool = True, echo=None,
     device = resolve_device(cfg.device)
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
-    net = Network(cfg.model_config()).to(device)
-    if cfg.init and state is None:
-        start_from(net, cfg.init)
+    net = initial_network(cfg, device, init=state is None)
     learner, replay, curriculum = Learner(cfg, net, device), Replay(cfg), Curriculum(cfg)
     counters = dict(env_steps=0, agent_steps=0, episodes=0, wall_s=0.0)
     if state is not None:
@@ -1113,14 +1116,8 @@ def train_twins(cfg: Config, behaviour, terms=("average", "max"), held_out_agent
     if actor_net.config != cfg.model_config():
         raise ValueError(f"the behaviour policy's network {actor_net.config} differs from the "
                          f"learners' {cfg.model_config()}")
-    start = Network(cfg.model_config()).to(device)
-    if cfg.init:
-        start_from(start, cfg.init)
-    learners = {}
-    for name in terms:
-        net = Network(cfg.model_config()).to(device)
-        net.load_state_dict(start.state_dict())
-        learners[name] = Learner(cfg, net, device)
+    start = initial_network(cfg, device)
+    learners = {name: Learner(cfg, copy.deepcopy(start), device) for name in terms}
     actors = Actors(cfg, actor_net, Curriculum(cfg), rng, terms=terms)
     held, replay = Replay(cfg), Replay(cfg)
     while held.agent_steps < 4 * held_out_agents * cfg.seq_len:

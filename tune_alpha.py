@@ -72,47 +72,32 @@ def tune(init: str, alpha: float = 0.0, iterations: int = 4, updates: int = 100,
     validation = T.Validation(dataclasses.replace(probe, val_agents=tuple(val_agents)))
     rng = np.random.default_rng(seed)
     out, parent, rows = Path(out), init, []
-    with concurrent.futures.ProcessPoolExecutor(workers) if workers > 1 else _Inline() as pool:
-        for k in range(iterations):
-            t0 = time.perf_counter()
-            u = rng.uniform(eps / 4, eps) * rng.choice([-1, 1])
-            if not 0 <= alpha + u <= 1:
-                u = -u
-            jobs = [pool.submit(_finetune, finetune_config(parent_cfg, a, updates, seed, parent,
-                                                           **overrides), str(out / f"{k}_{tag}"))
-                    for a, tag in ((alpha, "alpha"), (alpha + u, "alpha_u"))]
-            at_alpha, at_alpha_u = (j.result() for j in jobs)
-            j0, j1 = team_return(at_alpha, validation), team_return(at_alpha_u, validation)
-            grad = (j1 - j0) / u                               # §IV-C's finite difference
-            move = float(np.clip(step * grad, -max_move, max_move))
-            new_alpha = float(np.clip(alpha + move, 0.0, 1.0))
-            rows.append(dict(iteration=k, alpha=round(alpha, 5), u=round(u, 5),
-                             J_alpha=round(j0, 4), J_alpha_u=round(j1, 4),
-                             dJ_dalpha=round(grad, 4), next_alpha=round(new_alpha, 5),
-                             updates=updates, seconds=round(time.perf_counter() - t0, 1)))
-            echo(" ".join(f"{f}={rows[-1][f]}" for f in FIELDS))
-            parent = at_alpha
-            if abs(new_alpha - alpha) < tol:
-                alpha = new_alpha
-                echo(f"alpha moved less than {tol}: stop")
-                break
-            alpha = new_alpha
+    for k in range(iterations):
+        t0 = time.perf_counter()
+        u = rng.uniform(eps / 4, eps) * rng.choice([-1, 1])
+        if not 0 <= alpha + u <= 1:
+            u = -u
+        jobs = [(finetune_config(parent_cfg, a, updates, seed, parent, **overrides),
+                 str(out / f"{k}_{tag}")) for a, tag in ((alpha, "alpha"), (alpha + u, "alpha_u"))]
+        if workers > 1:
+            with concurrent.futures.ProcessPoolExecutor(workers) as pool:
+                at_alpha, at_alpha_u = pool.map(_finetune, *zip(*jobs))
+        else:
+            at_alpha, at_alpha_u = (_finetune(*job) for job in jobs)
+        j0, j1 = team_return(at_alpha, validation), team_return(at_alpha_u, validation)
+        grad = (j1 - j0) / u                                   # §IV-C's finite difference
+        move = float(np.clip(step * grad, -max_move, max_move))
+        new_alpha = float(np.clip(alpha + move, 0.0, 1.0))
+        rows.append(dict(iteration=k, alpha=round(alpha, 5), u=round(u, 5),
+                         J_alpha=round(j0, 4), J_alpha_u=round(j1, 4),
+                         dJ_dalpha=round(grad, 4), next_alpha=round(new_alpha, 5),
+                         updates=updates, seconds=round(time.perf_counter() - t0, 1)))
+        echo(" ".join(f"{f}={rows[-1][f]}" for f in FIELDS))
+        moved, parent, alpha = abs(new_alpha - alpha), at_alpha, new_alpha
+        if moved < tol:
+            echo(f"alpha moved less than {tol}: stop")
+            break
     return rows
-
-
-class _Inline:
-    """A stand-in for a process pool that runs each job at once (tests, --workers 1)."""
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return False
-
-    def submit(self, fn, *args):
-        future = concurrent.futures.Future()
-        future.set_result(fn(*args))
-        return future
 
 
 def main(argv=None):

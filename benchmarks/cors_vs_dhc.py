@@ -125,25 +125,18 @@ def seeds_by_arm() -> dict:
 
 def collect() -> list:
     """One row per policy (every seed of every arm, and greedy) and 40x40 set."""
-    seeds = seeds_by_arm()
-    rows = []
-    for arm in seeds:
-        for seed in seeds[arm]:
-            for n, r in load(f"{arm}_s{seed}").items():
-                k, m = sum(r["solved"]), r["instances"]
-                lo, hi = wilson(k, m)
-                rows.append(dict(policy=NAMES[arm], arm=arm, seed=seed, agents=n, instances=m,
-                                 success=k / m, success_lo=lo, success_hi=hi,
-                                 average_steps=r["average_steps"], lower_bound=r["lower_bound"],
-                                 validation=validation_score(arm, seed)))
-    for n, r in load("greedy").items():
-        k, m = sum(r["solved"]), r["instances"]
-        lo, hi = wilson(k, m)
-        rows.append(dict(policy="greedy", arm="greedy", seed="", agents=n, instances=m,
-                         success=k / m, success_lo=lo, success_hi=hi,
-                         average_steps=r["average_steps"], lower_bound=r["lower_bound"],
-                         validation=""))
-    return rows
+    def rows_of(name, policy, arm, seed, validation):
+        for n, r in load(name).items():
+            k, m = sum(r["solved"]), r["instances"]
+            lo, hi = wilson(k, m)
+            yield dict(policy=policy, arm=arm, seed=seed, agents=n, instances=m, success=k / m,
+                       success_lo=lo, success_hi=hi, average_steps=r["average_steps"],
+                       lower_bound=r["lower_bound"], validation=validation)
+
+    rows = [row for arm, seeds in seeds_by_arm().items() for seed in seeds
+            for row in rows_of(f"{arm}_s{seed}", NAMES[arm], arm, seed,
+                               validation_score(arm, seed))]
+    return rows + list(rows_of("greedy", "greedy", "greedy", "", ""))
 
 
 def compare(write: bool = True):
