@@ -137,12 +137,14 @@ def run_instances(maps, starts, goals, policy, max_steps: int, conflict: str = "
 
 @torch.no_grad()
 def run_envs(envs: list, policy, progress: bool = False, desc: str = "", *,
-             returns: bool = False, trace: list | None = None) -> tuple:
+             returns: bool = False, trace: list | None = None,
+             action_trace: list | None = None) -> tuple:
     """run_instances on environments already built (all with the same agent
     count and step limit); they are stepped to their end. `returns`: also the
     team's raw return per instance (Table I rewards summed over agents and
     steps). `trace`: a list that receives the (K, n, 2) positions before the
-    first step and after every step."""
+    first step and after every step; `action_trace`: one that receives the (K, n)
+    actions of every step, -1 in environments already ended."""
     max_steps = envs[0].max_steps
     K, n = len(envs), envs[0].num_agents
     obs = np.stack([e.observe() for e in envs])                    # (K, n, 6, V, V)
@@ -168,6 +170,10 @@ def run_envs(envs: list, policy, progress: bool = False, desc: str = "", *,
                                       flat_obs, hidden[live].reshape(len(live) * n, -1))
             hidden[live] = h.view(len(live), n, -1)
             actions = actions.reshape(len(live), n)
+        if action_trace is not None:
+            taken = np.full((K, n), -1)
+            taken[live] = actions
+            action_trace.append(taken)
         for k, a in zip(live, actions):
             obs[k], reward, terminated, truncated, _ = envs[k].step(a)
             team_return[k] += reward.sum()
@@ -218,9 +224,11 @@ def evaluate_file(path, policy, max_steps=None, conflict="paper", limit=None,
     envs = make_envs(maps, starts, goals, max_steps, conflict, where=str(path))
     bound = lower_bound(envs)
     steps, solved = run_envs(envs, policy, progress, desc=Path(path).name)
+    arrived = np.array([(e.positions == e.goals).all(1).mean() for e in envs])
     return dict(file=str(path), size=size, agents=starts.shape[1], instances=len(maps),
                 max_steps=max_steps, success=float(solved.mean()),
                 average_steps=float(steps.mean()), lower_bound=bound,
+                arrived=float(arrived.mean()),
                 seconds=round(time.perf_counter() - t0, 1),
                 steps=steps.tolist(), solved=solved.astype(int).tolist())
 
@@ -283,10 +291,11 @@ def job_instances(path, random, seed: int) -> tuple:
 def print_table(rows, title):
     print(title)
     print(f"{'instances':<28}{'agents':>7}{'success %':>11}{'avg steps':>11}"
-          f"{'lower bnd':>11}{'time s':>8}")
+          f"{'lower bnd':>11}{'arrived %':>11}{'time s':>8}")
     for r in rows:
         print(f"{Path(r['file']).name[:27]:<28}{r['agents']:>7}{100 * r['success']:>11.1f}"
-              f"{r['average_steps']:>11.2f}{r['lower_bound']:>11.2f}{r['seconds']:>8.1f}")
+              f"{r['average_steps']:>11.2f}{r['lower_bound']:>11.2f}{100 * r['arrived']:>11.1f}"
+              f"{r['seconds']:>8.1f}")
 
 
 def at_least(low: int):

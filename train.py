@@ -82,6 +82,9 @@ class Config:
     max_size: int = 40
     """... and growing the map here (paper: 40); start = max fixes one setting"""
     size_step: int = 5
+    crowd_agents: tuple = ()
+    """agent counts above max_agents added to the fixed mixture (no
+    curriculum) on max_size maps only: the test sets' crowds, e.g. 32,64"""
     curriculum: bool = True
     """False: every setting from (start_agents, start_size) to (max_agents,
     max_size) is unlocked from the start, a fixed uniform mixture"""
@@ -171,6 +174,11 @@ class Config:
                 raise ValueError(f"{flag} must be {wanted}, got {value!r}")
         if self.start_agents > self.max_agents or self.start_size > self.max_size:
             raise ValueError("need start_agents <= max_agents and start_size <= max_size")
+        if self.crowd_agents and (self.curriculum or min(self.crowd_agents) <= self.max_agents
+                                  or 2 * max(self.crowd_agents) > self.max_size ** 2):
+            raise ValueError(f"--crowd-agents {self.crowd_agents} needs --no-curriculum and "
+                             f"counts above --max-agents ({self.max_agents}) that fit their "
+                             f"starts and goals on a {self.max_size}x{self.max_size} map")
         if self.learning_starts > self.buffer_agent_steps:
             raise ValueError(f"--learning-starts {self.learning_starts} is more than the buffer "
                              f"holds (--buffer-agent-steps {self.buffer_agent_steps}): "
@@ -199,7 +207,9 @@ CONFIG_RULES = {
     "conflict": CONFLICT_RULES,
     "channels": ">= 1", "hidden": ">= 1",
     "start_agents": ">= 1", "start_size": ">= 2", "max_agents": ">= 1", "max_size": ">= 2",
-    "size_step": ">= 1", "unlock_success": "(0, 1]", "unlock_window": ">= 1",
+    "size_step": ">= 1",
+    "crowd_agents": (lambda v: all(int(x) == x >= 1 for x in v), "agent counts >= 1"),
+    "unlock_success": "(0, 1]", "unlock_window": ">= 1",
     "density": (lambda v: v < 0 or v <= 0.5, "< 0 (DHC's random density) or in [0, 0.5]"),
     "episode_steps": ">= 1", "num_envs": ">= 1", "agent_steps_per_update": ">= 1",
     "buffer_agent_steps": ">= 1", "learning_starts": ">= 1", "seq_len": ">= 1",
@@ -283,6 +293,7 @@ class Curriculum:
         if not cfg.curriculum:
             self.unlocked = [(n, size) for n in range(cfg.start_agents, cfg.max_agents + 1)
                              for size in range(cfg.start_size, cfg.max_size + 1, cfg.size_step)]
+            self.unlocked += [(int(n), cfg.max_size) for n in cfg.crowd_agents]
         self.history = {s: collections.deque(maxlen=cfg.unlock_window) for s in self.unlocked}
 
     def sample(self, rng: np.random.Generator) -> tuple:
@@ -1210,7 +1221,7 @@ def parse_args(argv=None):
             parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=None,
                                 help=help_)
         elif f.type in ("tuple", tuple):
-            item = type(f.default[0])
+            item = type(f.default[0]) if f.default else int
             parser.add_argument(flag, default=None, help=help_ + " (comma-separated)",
                                 type=lambda s, item=item: tuple(item(x) for x in s.split(",")))
         else:

@@ -1,5 +1,7 @@
 """train.py and evaluate.py run end to end in small settings (whether they
 *learn* is shown by the README's results, not by a test)."""
+import dataclasses
+import importlib.util
 import json
 import os
 import signal
@@ -119,6 +121,11 @@ def test_no_curriculum_is_a_fixed_mixture():
     assert cur.unlocked == [(2, 10), (2, 15), (2, 20), (3, 10), (3, 15), (3, 20)]
     for _ in range(cfg.unlock_window):
         assert cur.record((3, 20), True) == []
+    crowds = T.Curriculum(dataclasses.replace(cfg, crowd_agents=(8, 12)))
+    assert crowds.unlocked == cur.unlocked + [(8, 20), (12, 20)]     # on the largest map only
+    for bad in (dict(crowd_agents=(3,), curriculum=False), dict(crowd_agents=(8,))):
+        with pytest.raises(ValueError, match="--crowd-agents"):
+            T.make_config("smoke", max_agents=3, **bad)
 
 
 def test_first_bit_picks_the_lowest_approved_action():
@@ -312,13 +319,34 @@ def test_evaluation_keeps_every_instance_and_the_team_return():
     assert len(row["steps"]) == len(row["solved"]) == 6
     assert np.mean(row["steps"]) == pytest.approx(row["average_steps"])
     assert np.mean(row["solved"]) == pytest.approx(row["success"])
+    assert row["success"] <= row["arrived"] <= 1            # every agent of a solved one arrived
     # two agents, one step from their goals: the finishing step pays each 3 (Table I)
     grid = np.zeros((1, 2, 2), np.uint8)
-    trace = []
+    trace, actions = [], []
     envs = evaluate.make_envs(grid, np.array([[[0, 0], [1, 1]]]), np.array([[[0, 1], [1, 0]]]), 5)
-    steps, solved, ret = evaluate.run_envs(envs, "greedy", returns=True, trace=trace)
+    steps, solved, ret = evaluate.run_envs(envs, "greedy", returns=True, trace=trace,
+                                           action_trace=actions)
     assert steps.tolist() == [1] and ret.tolist() == pytest.approx([6.0])
     assert [t[0].tolist() for t in trace] == [[[0, 0], [1, 1]], [[0, 1], [1, 0]]]
+    assert [a.tolist() for a in actions] == [[[4, 3]]]             # right, left
+
+
+def test_jams_name_what_a_stuck_agent_runs_into():
+    spec = importlib.util.spec_from_file_location("crowds", ROOT / "benchmarks" / "crowds.py")
+    crowds = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(crowds)
+    grid = np.zeros((3, 3), bool)
+    grid[0, 0] = True
+    starts = [[1, 0], [1, 1], [1, 2], [2, 0], [2, 2], [0, 1], [0, 2]]
+    goals = [[0, 1], [2, 0], [1, 2], [0, 2], [1, 0], [2, 2], [2, 1]]    # agent 2 is on its goal
+    env = E.GridEnv(grid, starts, goals)
+    # 0 and 1 push into each other; 2 stays; 3 pushes up into 0; 4 left into the free (2, 1);
+    # 5 left into the obstacle; 6 down into 2, on its goal
+    kinds = crowds.jams(env, np.array([4, 3, 0, 1, 3, 3, 2]), np.ones(7, bool))
+    assert kinds == dict(stay=1, obstacle=1, head_on=2, same_empty_cell=1, agent_off_goal=1,
+                         agent_on_goal=1)
+    assert sum(crowds.jams(env, np.array([4, 3, 0, 1, 3, 3, 2]), np.eye(7, dtype=bool)[1])
+               .values()) == 1                                  # only the stuck ones count
 
 
 def test_gif_of_one_instance_under_two_policies(tmp_path):

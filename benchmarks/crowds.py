@@ -1,0 +1,230 @@
+"""The 64-agent gap: how the policy fails with 32 and 64 agents on 40x40, and
+the levers tried against it.
+
+    python benchmarks/crowds.py diagnose [POLICY ...]   # how it fails (default: the shipped policy)
+    python benchmarks/crowds.py list                    # the lever runs and their flags
+    python benchmarks/crowds.py run NAME [NAME ...]     # train them, then evaluate at 32 / 64
+    python benchmarks/crowds.py table                   # results/crowds.csv + a markdown table
+
+Instances: made like the validation set (40x40, density 0.3, seed 777, never
+the test sets), 50 per agent count. "arrived" is the share of agents on their
+goal when the episode ends, a measure that still moves where success is 0.
+Runs: 1 thread, two side by side use both cores; logs and evaluations are
+copied to results/crowds/, so the table survives the git-ignored runs/.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+import env as E  # noqa: E402
+import evaluate  # noqa: E402
+import train as T  # noqa: E402
+
+AGENTS, INSTANCES, SEED = (32, 64), 50, 777
+RESULTS = ROOT / "results" / "crowds"
+CROWD = ["--crowd-agents", "32,64"]
+# Fine-tunes of the shipped policy at the default run's final learning rate.
+FINE_TUNE = ["--init", "checkpoints/cpu_max.pt", "--updates", "600", "--lr", "2.5e-4",
+             "--lr-milestones", "1", "--no-random-warm-up", "--eval-every", "300"]
+# The cpu recipe cut to 1500 updates, seed 1: the CoRS-DHC arm of
+# benchmarks/cors_vs_dhc.py, whose seed-1 policy is checkpoints/cors_dhc.pt.
+SHORT = ["--updates", "1500", "--seed", "1"]
+RUNS = {
+    # name: (lever, value, flags; every run adds --threads 1)
+    "ft-control": ("fine-tune (control)", "600 updates, mixture 1-16 agents", FINE_TUNE),
+    "ft-crowd": ("+ crowds in the mixture", "32 and 64 agents on 40x40", FINE_TUNE + CROWD),
+    "ft-crowd-cw0.1": ("+ prior weight where others are in view", "0.1, with crowds",
+                       FINE_TUNE + CROWD + ["--prior-crowded-weight", "0.1"]),
+    "ft-crowd-prior0": ("+ no prior", "weight 0, with crowds (pure RL fine-tune)",
+                        FINE_TUNE + CROWD + ["--prior-weight", "0", "--prior-crowded-weight", "0"]),
+    "s1": ("1500 updates from scratch (control)", "mixture 1-16 agents", SHORT),
+    "s1-crowd": ("+ crowds in the mixture", "32 and 64 agents on 40x40", SHORT + CROWD),
+    "s1-crowd-cw3": ("+ prior weight where others are in view", "3, with crowds",
+                     SHORT + CROWD + ["--prior-crowded-weight", "3"]),
+    "s1-nstep5": ("n-step returns", "5 (cpu preset: 2)", SHORT + ["--n-step", "5"]),
+    "s1-fp32": ("bf16 encoder", "off (float32 throughout)", SHORT + ["--no-bf16-encoder"]),
+    "s1-target200": ("target-network period", "200 updates (cpu preset: 50)",
+                     SHORT + ["--target-every", "200"]),
+    "s1-replay2x": ("replay ratio", "200 agent-steps per update (cpu preset: 400)",
+                    SHORT + ["--agent-steps-per-update", "200"]),
+}
+# A run already made elsewhere with the same flags: (policy, log).
+MADE = {"s1": (ROOT / "checkpoints" / "cors_dhc.pt",
+               ROOT / "results" / "cors_vs_dhc" / "max_s1_log.csv")}
+
+
+def instances(n: int):
+    return E.generate_instances(40, n, INSTANCES, E.TESTSET_DENSITY, SEED)
+
+
+def rollout(policy, n: int) -> tuple:
+    """(envs after the run, positions (T+1, K, n, 2), actions (T, K, n), solved)."""
+    envs = evaluate.make_envs(*instances(n), E.step_limit(40))
+    trace, actions = [], []
+    _, solved = evaluate.run_envs(envs, policy, trace=trace, action_trace=actions)
+    return envs, np.stack(trace), np.stack(actions), solved
+
+
+def jams(env: E.GridEnv, action: np.ndarray, stuck: np.ndarray) -> dict:
+    """What each stuck agent's last action runs into."""
+    target = env.positions + E.DELTAS[action]
+    inside = ((target >= 0) & (target < env.obstacles.shape[0])).all(1)
+    occupant = {tuple(p): i for i, p in enumerate(env.positions)}
+    on_goal = (env.positions == env.goals).all(1)
+    kinds = dict(stay=0, obstacle=0, head_on=0, same_empty_cell=0, agent_off_goal=0,
+                 agent_on_goal=0)
+    for i in np.flatnonzero(stuck):
+        cell = tuple(target[i])
+        j = occupant.get(cell)
+        if action[i] == 0:
+            kinds["stay"] += 1
+        elif not inside[i] or env.obstacles[cell]:
+            kinds["obstacle"] += 1
+        elif j is None:
+            kinds["same_empty_cell"] += 1        # another agent moves there too: both bounce
+        elif (target[j] == env.positions[i]).all():
+            kinds["head_on"] += 1
+        else:
+            kinds["agent_on_goal" if on_goal[j] else "agent_off_goal"] += 1
+    return kinds
+
+
+def diagnose(name: str, window: int = 30) -> dict:
+    policy = name if name in ("greedy", "pibt") else T.load_policy(name)[0]
+    out = dict(policy=name, window=window)
+    for n in AGENTS:
+        envs, pos, act, solved = rollout(policy, n)
+        goals = np.stack([e.goals for e in envs])
+        at_goal = (pos == goals[None]).all(-1)                       # (T+1, K, n)
+        arrived = at_goal[-1]
+        moved = (pos[-window:] != pos[-window - 1:-1]).any(-1).any(0)
+        stuck = ~arrived & ~moved
+        kinds = {}
+        for k, e in enumerate(envs):
+            for kind, c in jams(e, act[-1, k], stuck[k]).items():
+                kinds[kind] = kinds.get(kind, 0) + c
+        total = max(sum(kinds.values()), 1)
+        repeated = (act[-window:] == act[-1]).all(0)
+        pibt = np.array([evaluate.PIBT(e)() for e in envs])
+        out[n] = dict(success=float(solved.mean()), arrived=float(arrived.mean()),
+                      arrived_at={t: float(at_goal[min(t, len(at_goal) - 1)].mean())
+                                  for t in (25, 50, 100, 150, 200, 256)},
+                      stuck=float(stuck[~arrived].mean()) if (~arrived).any() else 0.0,
+                      stuck_repeat=float(repeated[stuck].mean()) if stuck.any() else 0.0,
+                      stuck_pibt_agrees=float((pibt == act[-1])[stuck].mean())
+                      if stuck.any() else 0.0,
+                      into={k: v / total for k, v in kinds.items()})
+    return out
+
+
+def print_diagnosis(d: dict):
+    print(f"\n{d['policy']}")
+    for n in AGENTS:
+        r = d[n]
+        curve = "  ".join(f"{t}: {100 * v:.0f}" for t, v in r["arrived_at"].items())
+        print(f"  {n} agents: success {100 * r['success']:.0f} %, arrived {100 * r['arrived']:.1f} %"
+              f" (by step  {curve})")
+        print(f"    of the agents not arrived, {100 * r['stuck']:.0f} % did not move in the last "
+              f"{d['window']} steps; {100 * r['stuck_repeat']:.0f} % of those repeat one action, "
+              f"which PIBT, asked in that state, picks for {100 * r['stuck_pibt_agrees']:.0f} %")
+        print("    their last action: " + ", ".join(f"{k.replace('_', ' ')} {100 * v:.0f} %"
+                                                   for k, v in r["into"].items()))
+
+
+def evaluation(policy) -> dict:
+    rows = {}
+    for n in AGENTS:
+        r = evaluate.evaluate_file(f"val_40x40_{n}agents_seed{SEED}", policy,
+                                   instances=instances(n))
+        rows[n] = {k: r[k] for k in ("success", "average_steps", "arrived")}
+    return rows
+
+
+def run(name: str):
+    lever, value, flags = RUNS[name]
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    if name in MADE:
+        policy, log = MADE[name]
+    else:
+        out = ROOT / "runs" / "crowds" / name
+        if out.exists():
+            shutil.rmtree(out)
+        cmd = [sys.executable, str(ROOT / "train.py"), *flags, "--threads", "1", "--out", str(out),
+               "--no-progress"]
+        print(" ".join(cmd[1:]), flush=True)
+        subprocess.run(cmd, check=True, cwd=ROOT, stdout=subprocess.DEVNULL)
+        policy, log = out / "policy.pt", out / "log.csv"
+    shutil.copy(log, RESULTS / f"{name}.csv")
+    result = dict(run=name, policy=str(Path(policy).relative_to(ROOT)),
+                  crowds=evaluation(T.load_policy(policy)[0]))
+    (RESULTS / f"{name}.json").write_text(json.dumps(result, indent=1))
+
+
+def table():
+    rows = []
+    for name, (lever, value, flags) in RUNS.items():
+        path = RESULTS / f"{name}.json"
+        if not path.is_file():
+            continue
+        crowds = json.loads(path.read_text())["crowds"]
+        log = T.read_log(RESULTS / f"{name}.csv")
+        last = np.flatnonzero(np.isfinite(log["val4_success"]))[-1]
+        row = dict(run=name, lever=lever, value=value, flags=" ".join(flags),
+                   updates=int(log["update"][last]))
+        row.update({f"val{n}": log[f"val{n}_success"][last] for n in (4, 8, 16)})
+        for n in AGENTS:
+            row[f"success_{n}"] = crowds[str(n)]["success"]
+            row[f"arrived_{n}"] = crowds[str(n)]["arrived"]
+        rows.append(row)
+    if not rows:
+        sys.exit("no run yet: python benchmarks/crowds.py run ft-control")
+    with open(ROOT / "results" / "crowds.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    print("| run | lever | value | updates | success 4 / 8 / 16 | 32 agents: success / arrived "
+          "| 64 agents: success / arrived |")
+    print("|---|---|---|---|---|---|---|")
+    for r in rows:
+        val = " / ".join(f"{100 * r[f'val{n}']:.0f}" for n in (4, 8, 16))
+        crowd = [f"{100 * r[f'success_{n}']:.0f} / {100 * r[f'arrived_{n}']:.1f}" for n in AGENTS]
+        print(f"| {r['run']} | {r['lever']} | {r['value']} | {r['updates']} | {val} | "
+              f"{crowd[0]} | {crowd[1]} |")
+    for policy in ("greedy", "pibt"):
+        crowd = evaluation(policy)
+        print(f"| *{policy}* | no learning | | | | " + " | ".join(
+            f"{100 * crowd[n]['success']:.0f} / {100 * crowd[n]['arrived']:.1f}" for n in AGENTS)
+            + " |")
+
+
+if __name__ == "__main__":
+    torch.set_num_threads(1)
+    if len(sys.argv) < 2 or sys.argv[1] not in ("diagnose", "list", "run", "table"):
+        sys.exit(__doc__)
+    if sys.argv[1] == "diagnose":
+        for name in sys.argv[2:] or [str(evaluate.DEFAULT_CHECKPOINT)]:
+            d = diagnose(name)
+            print_diagnosis(d)
+            RESULTS.mkdir(parents=True, exist_ok=True)
+            (RESULTS / f"diagnose_{Path(name).stem}.json").write_text(json.dumps(d, indent=1))
+    elif sys.argv[1] == "list":
+        for name, (lever, value, flags) in RUNS.items():
+            print(f"{name:16} {lever:42} {value:42} {' '.join(flags)}")
+    elif sys.argv[1] == "run":
+        unknown = [n for n in sys.argv[2:] if n not in RUNS]
+        if unknown or len(sys.argv) < 3:
+            sys.exit(f"unknown or no run names {unknown}; see: python benchmarks/crowds.py list")
+        for name in sys.argv[2:]:
+            run(name)
+    else:
+        table()
