@@ -210,7 +210,8 @@ def lower_bound(envs: list) -> float:
 def evaluate_file(path, policy, max_steps=None, conflict="paper", limit=None,
                   progress=False, instances=None) -> dict:
     """One row of the results table; `instances` = (maps, starts, goals)
-    instead of reading `path` (which then only names the row)."""
+    instead of reading `path` (which then only names the row). `arrived`: the
+    mean over instances of the share of agents on their goal at the end."""
     maps, starts, goals = (E.load_instances(path) if instances is None
                            else E._check_instances(*instances, str(path)))
     if limit is not None:

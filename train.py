@@ -174,11 +174,18 @@ class Config:
                 raise ValueError(f"{flag} must be {wanted}, got {value!r}")
         if self.start_agents > self.max_agents or self.start_size > self.max_size:
             raise ValueError("need start_agents <= max_agents and start_size <= max_size")
-        if self.crowd_agents and (self.curriculum or min(self.crowd_agents) <= self.max_agents
-                                  or 2 * max(self.crowd_agents) > self.max_size ** 2):
-            raise ValueError(f"--crowd-agents {self.crowd_agents} needs --no-curriculum and "
-                             f"counts above --max-agents ({self.max_agents}) that fit their "
-                             f"starts and goals on a {self.max_size}x{self.max_size} map")
+        crowds = self.crowd_agents
+        if crowds and self.curriculum:
+            raise ValueError(f"--crowd-agents {crowds} adds to the fixed mixture: it needs "
+                             "--no-curriculum")
+        if crowds and (min(crowds) <= self.max_agents or len(set(crowds)) < len(crowds)):
+            raise ValueError(f"--crowd-agents {crowds} must be distinct counts above "
+                             f"--max-agents ({self.max_agents})")
+        if crowds and 4 * max(crowds) > self.max_size ** 2:
+            raise ValueError(f"--crowd-agents {crowds}: {max(crowds)} agents need "
+                             f"{2 * max(crowds)} free cells for their starts and goals; a "
+                             f"{self.max_size}x{self.max_size} map at the densest training "
+                             f"density (0.5) has about {self.max_size ** 2 // 2}")
         if self.learning_starts > self.buffer_agent_steps:
             raise ValueError(f"--learning-starts {self.learning_starts} is more than the buffer "
                              f"holds (--buffer-agent-steps {self.buffer_agent_steps}): "
@@ -208,7 +215,7 @@ CONFIG_RULES = {
     "channels": ">= 1", "hidden": ">= 1",
     "start_agents": ">= 1", "start_size": ">= 2", "max_agents": ">= 1", "max_size": ">= 2",
     "size_step": ">= 1",
-    "crowd_agents": (lambda v: all(int(x) == x >= 1 for x in v), "agent counts >= 1"),
+    "crowd_agents": (lambda v: _counts(v), "agent counts >= 1, comma-separated"),
     "unlock_success": "(0, 1]", "unlock_window": ">= 1",
     "density": (lambda v: v < 0 or v <= 0.5, "< 0 (DHC's random density) or in [0, 0.5]"),
     "episode_steps": ">= 1", "num_envs": ">= 1", "agent_steps_per_update": ">= 1",
@@ -223,11 +230,14 @@ CONFIG_RULES = {
     "prior": PRIORS, "prior_weight": ">= 0", "prior_crowded_weight": ">= 0",
     "prior_margin": ">= 0", "demo_envs": ">= 0",
     "eval_every": ">= 0", "val_size": ">= 2", "val_instances": ">= 1", "val_seed": ">= 0",
-    "val_agents": (lambda v: len(v) > 0 and all(int(x) == x >= 1 for x in v),
-                   "agent counts >= 1, comma-separated"),
+    "val_agents": (lambda v: len(v) > 0 and _counts(v), "agent counts >= 1, comma-separated"),
     "device": (lambda v: re.fullmatch(r"cpu|auto|cuda(:\d+)?", v) is not None,
                "cpu, cuda, cuda:N or auto"),
 }
+
+def _counts(values) -> bool:
+    return all(int(x) == x >= 1 for x in values)
+
 
 _FIELD_TYPES = {
     "int": (lambda v: isinstance(v, (int, np.integer)) and not isinstance(v, bool), "an integer"),
@@ -1203,6 +1213,18 @@ def _field_docs() -> dict:
     return docs
 
 
+def _comma_separated(item: type):
+    """An argparse type: comma-separated numbers of type `item`, as a tuple."""
+    def parse(text: str) -> tuple:
+        try:
+            return tuple(item(x) for x in text.split(","))
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"must be comma-separated {'integers' if item is int else 'numbers'}, "
+                f"got {text!r}") from None
+    return parse
+
+
 def parse_args(argv=None):
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -1223,7 +1245,7 @@ def parse_args(argv=None):
         elif f.type in ("tuple", tuple):
             item = type(f.default[0]) if f.default else int
             parser.add_argument(flag, default=None, help=help_ + " (comma-separated)",
-                                type=lambda s, item=item: tuple(item(x) for x in s.split(",")))
+                                type=_comma_separated(item))
         else:
             kind = {"int": int, "float": float, "str": str}[str(f.type)]
             parser.add_argument(flag, type=kind, default=None, help=help_)

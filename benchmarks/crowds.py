@@ -30,7 +30,7 @@ import env as E  # noqa: E402
 import evaluate  # noqa: E402
 import train as T  # noqa: E402
 
-AGENTS, INSTANCES, SEED = (32, 64), 50, 777
+AGENTS, INSTANCES, SEED = (32, 64), 50, T.Config.val_seed
 RESULTS = ROOT / "results" / "crowds"
 CROWD = ["--crowd-agents", "32,64"]
 # Fine-tunes of the shipped policy at the default run's final learning rate.
@@ -78,7 +78,7 @@ def rollout(policy, n: int) -> tuple:
 def jams(env: E.GridEnv, action: np.ndarray, stuck: np.ndarray) -> dict:
     """What each stuck agent's last action runs into."""
     target = env.positions + E.DELTAS[action]
-    inside = ((target >= 0) & (target < env.obstacles.shape[0])).all(1)
+    inside = ((target >= 0) & (target < env.obstacles.shape)).all(1)
     occupant = {tuple(p): i for i, p in enumerate(env.positions)}
     on_goal = (env.positions == env.goals).all(1)
     kinds = dict(stay=0, obstacle=0, head_on=0, same_empty_cell=0, agent_off_goal=0,
@@ -91,7 +91,8 @@ def jams(env: E.GridEnv, action: np.ndarray, stuck: np.ndarray) -> dict:
         elif not inside[i] or env.obstacles[cell]:
             kinds["obstacle"] += 1
         elif j is None:
-            kinds["same_empty_cell"] += 1        # another agent moves there too: both bounce
+            kinds["same_empty_cell"] += 1   # it bounced off a free cell: under the paper's
+            #                                 rule, another agent moved there too
         elif (target[j] == env.positions[i]).all():
             kinds["head_on"] += 1
         else:
@@ -100,10 +101,18 @@ def jams(env: E.GridEnv, action: np.ndarray, stuck: np.ndarray) -> dict:
 
 
 def diagnose(name: str, window: int = 30) -> dict:
+    """Per agent count: success; arrived (share of agents on their goal at the
+    end) and arrived_at (the same after step t); stuck (share of the agents not
+    arrived that did not move in the last `window` steps); stuck_repeat (of
+    those, the share that took one action all that time); stuck_pibt_agrees (of
+    those, the share whose last action a PIBT planner started afresh in the
+    final state also picks); into (what the stuck agents' last actions run
+    into, as shares: `jams`)."""
     policy = name if name in ("greedy", "pibt") else T.load_policy(name)[0]
     out = dict(policy=name, window=window)
     for n in AGENTS:
         envs, pos, act, solved = rollout(policy, n)
+        window = min(window, len(act))
         goals = np.stack([e.goals for e in envs])
         at_goal = (pos == goals[None]).all(-1)                       # (T+1, K, n)
         arrived = at_goal[-1]
@@ -136,7 +145,8 @@ def print_diagnosis(d: dict):
               f" (by step  {curve})")
         print(f"    of the agents not arrived, {100 * r['stuck']:.0f} % did not move in the last "
               f"{d['window']} steps; {100 * r['stuck_repeat']:.0f} % of those repeat one action, "
-              f"which PIBT, asked in that state, picks for {100 * r['stuck_pibt_agrees']:.0f} %")
+              f"which a PIBT started afresh in the final state picks for "
+              f"{100 * r['stuck_pibt_agrees']:.0f} %")
         print("    their last action: " + ", ".join(f"{k.replace('_', ' ')} {100 * v:.0f} %"
                                                    for k, v in r["into"].items()))
 
@@ -151,7 +161,7 @@ def evaluation(policy) -> dict:
 
 
 def run(name: str):
-    lever, value, flags = RUNS[name]
+    flags = RUNS[name][2]
     RESULTS.mkdir(parents=True, exist_ok=True)
     if name in MADE:
         policy, log = MADE[name]
@@ -178,7 +188,11 @@ def table():
             continue
         crowds = json.loads(path.read_text())["crowds"]
         log = T.read_log(RESULTS / f"{name}.csv")
-        last = np.flatnonzero(np.isfinite(log["val4_success"]))[-1]
+        validated = np.flatnonzero(np.isfinite(log["val4_success"]))
+        if not len(validated):
+            print(f"{name}: its log has no validation row, left out", file=sys.stderr)
+            continue
+        last = validated[-1]
         row = dict(run=name, lever=lever, value=value, flags=" ".join(flags),
                    updates=int(log["update"][last]))
         row.update({f"val{n}": log[f"val{n}_success"][last] for n in (4, 8, 16)})
@@ -188,6 +202,11 @@ def table():
         rows.append(row)
     if not rows:
         sys.exit("no run yet: python benchmarks/crowds.py run ft-control")
+    for policy in ("greedy", "pibt"):
+        crowd = evaluation(policy)
+        rows.append(dict(run=policy, lever="no learning", value="", flags="", updates="",
+                         val4="", val8="", val16="",
+                         **{f"{k}_{n}": crowd[n][k] for n in AGENTS for k in ("success", "arrived")}))
     with open(ROOT / "results" / "crowds.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
@@ -196,16 +215,11 @@ def table():
           "| 64 agents: success / arrived |")
     print("|---|---|---|---|---|---|---|")
     for r in rows:
-        val = " / ".join(f"{100 * r[f'val{n}']:.0f}" for n in (4, 8, 16))
+        val = " / ".join(f"{100 * r[f'val{n}']:.0f}" for n in (4, 8, 16)) if r["updates"] else ""
         crowd = [f"{100 * r[f'success_{n}']:.0f} / {100 * r[f'arrived_{n}']:.1f}" for n in AGENTS]
-        print(f"| {r['run']} | {r['lever']} | {r['value']} | {r['updates']} | {val} | "
+        name = r["run"] if r["updates"] else f"*{r['run']}*"
+        print(f"| {name} | {r['lever']} | {r['value']} | {r['updates']} | {val} | "
               f"{crowd[0]} | {crowd[1]} |")
-    for policy in ("greedy", "pibt"):
-        crowd = evaluation(policy)
-        print(f"| *{policy}* | no learning | | | | " + " | ".join(
-            f"{100 * crowd[n]['success']:.0f} / {100 * crowd[n]['arrived']:.1f}" for n in AGENTS)
-            + " |")
-
 
 if __name__ == "__main__":
     torch.set_num_threads(1)
