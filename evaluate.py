@@ -138,13 +138,15 @@ def run_instances(maps, starts, goals, policy, max_steps: int, conflict: str = "
 @torch.no_grad()
 def run_envs(envs: list, policy, progress: bool = False, desc: str = "", *,
              returns: bool = False, trace: list | None = None,
-             action_trace: list | None = None) -> tuple:
+             action_trace: list | None = None, epsilon: float = 0.0, seed: int = 0) -> tuple:
     """run_instances on environments already built (all with the same agent
     count and step limit); they are stepped to their end. `returns`: also the
     team's raw return per instance (Table I rewards summed over agents and
     steps). `trace`: a list that receives the (K, n, 2) positions before the
     first step and after every step; `action_trace`: one that receives the (K, n)
-    actions of every step, -1 in environments already ended."""
+    actions of every step, -1 in environments already ended. `epsilon` > 0 (a
+    diagnostic, not the test protocol): each agent's action is replaced by a
+    uniformly random one with this probability, drawn from `seed`."""
     max_steps = envs[0].max_steps
     K, n = len(envs), envs[0].num_agents
     obs = np.stack([e.observe() for e in envs])                    # (K, n, 6, V, V)
@@ -153,6 +155,7 @@ def run_envs(envs: list, policy, progress: bool = False, desc: str = "", *,
     solved = np.zeros(K, bool)
     team_return = np.zeros(K)
     net = None if isinstance(policy, str) else policy
+    rng = np.random.default_rng(seed)
     planners = [PIBT(e) for e in envs] if policy == "pibt" else None
     if net is not None:
         hidden = net.initial_hidden(K * n).view(K, n, -1)
@@ -170,6 +173,10 @@ def run_envs(envs: list, policy, progress: bool = False, desc: str = "", *,
                                       flat_obs, hidden[live].reshape(len(live) * n, -1))
             hidden[live] = h.view(len(live), n, -1)
             actions = actions.reshape(len(live), n)
+        if epsilon > 0:
+            actions = np.asarray(actions)
+            noise = rng.random(actions.shape) < epsilon
+            actions = np.where(noise, rng.integers(len(E.ACTIONS), size=actions.shape), actions)
         if action_trace is not None:
             taken = np.full((K, n), -1)
             taken[live] = actions
@@ -208,7 +215,7 @@ def lower_bound(envs: list) -> float:
 
 
 def evaluate_file(path, policy, max_steps=None, conflict="paper", limit=None,
-                  progress=False, instances=None) -> dict:
+                  progress=False, instances=None, epsilon=0.0) -> dict:
     """One row of the results table; `instances` = (maps, starts, goals)
     instead of reading `path` (which then only names the row). `arrived`: the
     mean over instances of the share of agents on their goal at the end."""
@@ -224,14 +231,14 @@ def evaluate_file(path, policy, max_steps=None, conflict="paper", limit=None,
     t0 = time.perf_counter()
     envs = make_envs(maps, starts, goals, max_steps, conflict, where=str(path))
     bound = lower_bound(envs)
-    steps, solved = run_envs(envs, policy, progress, desc=Path(path).name)
+    steps, solved = run_envs(envs, policy, progress, desc=Path(path).name, epsilon=epsilon)
     arrived = np.array([(e.positions == e.goals).all(1).mean() for e in envs])
     return dict(file=str(path), size=size, agents=starts.shape[1], instances=len(maps),
                 max_steps=max_steps, success=float(solved.mean()),
                 average_steps=float(steps.mean()), lower_bound=bound,
                 arrived=float(arrived.mean()),
                 seconds=round(time.perf_counter() - t0, 1),
-                steps=steps.tolist(), solved=solved.astype(int).tolist())
+                **({"epsilon": epsilon} if epsilon else {}), steps=steps.tolist(), solved=solved.astype(int).tolist())
 
 
 def animate(obstacles, starts, goals, policies: dict, out, max_steps: int,
@@ -332,6 +339,9 @@ def main(argv=None):
                    help="step limit (default 256 on 40x40, 386 on 80x80)")
     p.add_argument("--conflict", choices=E.CONFLICT_RULES, default="paper")
     p.add_argument("--limit", type=at_least(1), help="only the first N instances of each file")
+    p.add_argument("--epsilon", type=float, default=0.0,
+                   help="a diagnostic, not the test protocol: each agent acts at random with this "
+                        "probability (seeded by --seed) [0]")
     p.add_argument("--threads", type=at_least(1), default=2)
     p.add_argument("--json", help="write the results here")
     p.add_argument("--gif", help="instead of evaluating: animate instance --index of the first "
@@ -342,6 +352,8 @@ def main(argv=None):
     args = p.parse_args(argv)
     if args.versus and not args.gif:
         p.error("--versus goes with --gif")
+    if not 0 <= args.epsilon <= 1:
+        p.error(f"--epsilon must be in [0, 1], got {args.epsilon}")
     for size, agents in args.random or []:
         if 2 * agents > size * size:
             p.error(f"--random {size} {agents}: {agents} agents need {2 * agents} cells for their "
@@ -371,10 +383,12 @@ def main(argv=None):
         try:
             rows.append(evaluate_file(path, policy, args.max_steps, args.conflict, args.limit,
                                       progress=sys.stderr.isatty(),
-                                      instances=job_instances(path, random, args.seed)))
+                                      instances=job_instances(path, random, args.seed),
+                                      epsilon=args.epsilon))
         except (ValueError, OSError) as err:
             sys.exit(f"error: {err}")
-    print_table(rows, title)
+    print_table(rows, title + (f", epsilon {args.epsilon:g} (not the test protocol)"
+                               if args.epsilon else ""))
     if args.json:
         try:
             Path(args.json).write_text(json.dumps(dict(policy=title, results=rows), indent=1))

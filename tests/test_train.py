@@ -331,6 +331,21 @@ def test_evaluation_keeps_every_instance_and_the_team_return():
     assert [a.tolist() for a in actions] == [[[4, 3]]]             # right, left
 
 
+def test_evaluation_noise_is_seeded_and_off_by_default():
+    maps, starts, goals = E.load_instances(E.testset_path(40, 4))
+
+    def actions(**kw):
+        taken = []
+        envs = evaluate.make_envs(maps[:3], starts[:3], goals[:3], 30)
+        evaluate.run_envs(envs, "greedy", action_trace=taken, **kw)
+        return np.stack(taken)
+
+    greedy = actions()
+    assert np.array_equal(actions(epsilon=0.0, seed=3), greedy)
+    assert np.array_equal(actions(epsilon=0.5, seed=3), actions(epsilon=0.5, seed=3))
+    assert not np.array_equal(actions(epsilon=0.5, seed=3), greedy)
+
+
 def test_jams_name_what_a_stuck_agent_runs_into():
     spec = importlib.util.spec_from_file_location("crowds", ROOT / "benchmarks" / "crowds.py")
     crowds = importlib.util.module_from_spec(spec)
