@@ -238,7 +238,8 @@ def evaluate_file(path, policy, max_steps=None, conflict="paper", limit=None,
                 average_steps=float(steps.mean()), lower_bound=bound,
                 arrived=float(arrived.mean()),
                 seconds=round(time.perf_counter() - t0, 1),
-                **({"epsilon": epsilon} if epsilon else {}), steps=steps.tolist(), solved=solved.astype(int).tolist())
+                **({"epsilon": epsilon} if epsilon else {}),
+                steps=steps.tolist(), solved=solved.astype(int).tolist())
 
 
 def animate(obstacles, starts, goals, policies: dict, out, max_steps: int,

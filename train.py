@@ -206,6 +206,10 @@ class Config:
 PRIORS = ("none", "greedy", "pibt")
 
 
+def _counts(values) -> bool:
+    return all(int(x) == x >= 1 for x in values)
+
+
 # What each field may be: an interval ("[0, 1]", "(0, 1]", ">= 1", "> 0"), a
 # tuple of choices, or (test, description). A new field adds its line here.
 CONFIG_RULES = {
@@ -215,7 +219,7 @@ CONFIG_RULES = {
     "channels": ">= 1", "hidden": ">= 1",
     "start_agents": ">= 1", "start_size": ">= 2", "max_agents": ">= 1", "max_size": ">= 2",
     "size_step": ">= 1",
-    "crowd_agents": (lambda v: _counts(v), "agent counts >= 1, comma-separated"),
+    "crowd_agents": (_counts, "agent counts >= 1, comma-separated"),
     "unlock_success": "(0, 1]", "unlock_window": ">= 1",
     "density": (lambda v: v < 0 or v <= 0.5, "< 0 (DHC's random density) or in [0, 0.5]"),
     "episode_steps": ">= 1", "num_envs": ">= 1", "agent_steps_per_update": ">= 1",
@@ -234,9 +238,6 @@ CONFIG_RULES = {
     "device": (lambda v: re.fullmatch(r"cpu|auto|cuda(:\d+)?", v) is not None,
                "cpu, cuda, cuda:N or auto"),
 }
-
-def _counts(values) -> bool:
-    return all(int(x) == x >= 1 for x in values)
 
 
 _FIELD_TYPES = {

@@ -112,18 +112,18 @@ def diagnose(name: str, window: int = 30) -> dict:
     out = dict(policy=name, window=window)
     for n in AGENTS:
         envs, pos, act, solved = rollout(policy, n)
-        window = min(window, len(act))
+        w = min(window, len(act))                     # episodes may all end sooner
         goals = np.stack([e.goals for e in envs])
         at_goal = (pos == goals[None]).all(-1)                       # (T+1, K, n)
         arrived = at_goal[-1]
-        moved = (pos[-window:] != pos[-window - 1:-1]).any(-1).any(0)
+        moved = (pos[-w:] != pos[-w - 1:-1]).any(-1).any(0)
         stuck = ~arrived & ~moved
         kinds = {}
         for k, e in enumerate(envs):
             for kind, c in jams(e, act[-1, k], stuck[k]).items():
                 kinds[kind] = kinds.get(kind, 0) + c
         total = max(sum(kinds.values()), 1)
-        repeated = (act[-window:] == act[-1]).all(0)
+        repeated = (act[-w:] == act[-1]).all(0)
         pibt = np.array([evaluate.PIBT(e)() for e in envs])
         out[n] = dict(success=float(solved.mean()), arrived=float(arrived.mean()),
                       arrived_at={t: float(at_goal[min(t, len(at_goal) - 1)].mean())
@@ -141,8 +141,8 @@ def print_diagnosis(d: dict):
     for n in AGENTS:
         r = d[n]
         curve = "  ".join(f"{t}: {100 * v:.0f}" for t, v in r["arrived_at"].items())
-        print(f"  {n} agents: success {100 * r['success']:.0f} %, arrived {100 * r['arrived']:.1f} %"
-              f" (by step  {curve})")
+        print(f"  {n} agents: success {100 * r['success']:.0f} %, "
+              f"arrived {100 * r['arrived']:.1f} % (by step  {curve})")
         print(f"    of the agents not arrived, {100 * r['stuck']:.0f} % did not move in the last "
               f"{d['window']} steps; {100 * r['stuck_repeat']:.0f} % of those repeat one action, "
               f"which a PIBT started afresh in the final state picks for "
@@ -206,7 +206,8 @@ def table():
         crowd = evaluation(policy)
         rows.append(dict(run=policy, lever="no learning", value="", flags="", updates="",
                          val4="", val8="", val16="",
-                         **{f"{k}_{n}": crowd[n][k] for n in AGENTS for k in ("success", "arrived")}))
+                         **{f"{k}_{n}": crowd[n][k] for n in AGENTS
+                            for k in ("success", "arrived")}))
     with open(ROOT / "results" / "crowds.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
