@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+import os
 import sys
 import zipfile
 from pathlib import Path
@@ -489,9 +490,27 @@ def generate_instances(size: int, num_agents: int, count: int, density: float | 
 
 
 def save_instances(path, maps, starts, goals) -> None:
+    """Atomically: a kill leaves the previous file whole (a NAME.tmp.npz at most,
+    which the next save overwrites and git ignores)."""
     maps, starts, goals = _check_instances(maps, starts, goals, str(path))
-    np.savez_compressed(path, maps=maps.astype(np.uint8), starts=starts.astype(np.int16),
-                        goals=goals.astype(np.int16))
+    _replace(path, lambda f: np.savez_compressed(
+        f, maps=maps.astype(np.uint8), starts=starts.astype(np.int16),
+        goals=goals.astype(np.int16)))
+
+
+def _replace(path, write):
+    """write(open file) into PATH.tmp.SUFFIX, then rename it over PATH (model.replace_atomic
+    is the project's writer; env.py, first in the chain, keeps this small one)."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp" + path.suffix)
+    try:
+        with open(tmp, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 # What an instance file may hold (refused above, before anything is allocated).
@@ -682,6 +701,8 @@ def main(argv=None):
     pic.add_argument("--agents", type=int, default=16)
     pic.add_argument("--out", default="docs/state.png")
     args = parser.parse_args(argv)
+    if not args.out.strip():
+        parser.error("--out must name a " + ("folder" if args.command == "testsets" else "file"))
     try:
         if args.command == "testsets":
             for path in make_testsets(args.out):
@@ -698,8 +719,14 @@ def main(argv=None):
             if not args.out.endswith(".png"):
                 raise ValueError(f"--out {args.out}: a picture is written as .png")
             Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-            ax.figure.savefig(args.out, dpi=90, bbox_inches="tight")
+            _replace(args.out, lambda f: ax.figure.savefig(f, format="png", dpi=90,
+                                                           bbox_inches="tight"))
             print(args.out)
+    except KeyboardInterrupt:
+        sys.exit("interrupted")
+    except BrokenPipeError:                  # | head: the reader has gone; end quietly
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        sys.exit(1)
     except (ValueError, OSError) as err:
         sys.exit(f"error: {err}")
 

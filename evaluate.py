@@ -24,6 +24,7 @@ import csv
 import dataclasses
 import io
 import json
+import math
 import os
 import sys
 import time
@@ -35,8 +36,8 @@ from tqdm import tqdm
 
 import env
 import planners
-from model import (Network, check_output, comm_neighbours, load_policy, one_line,
-                   replace_atomic, write_text_atomic)
+from model import (PRECISIONS, Network, check_output, comm_neighbours, load_policy, one_line,
+                   replace_atomic, write_csv_atomic, write_text_atomic)
 
 ROOT = Path(__file__).resolve().parent
 DEFAULT_CHECKPOINT = ROOT / "checkpoints" / "cpu_max.pt"
@@ -95,8 +96,11 @@ def run_envs(envs: list, policy, progress: bool = False, desc: str = "", *,
     solved = np.zeros(B, bool)
     team_return = np.zeros(B)
     net = None if isinstance(policy, str) else policy
-    rng = np.random.default_rng(seed)                 # epsilon's stream, as before escape
-    escape_rng, ties_rng = np.random.default_rng([seed, 1]), np.random.default_rng([seed, 2])
+    # one stream per episode and protocol, from the seed and the instance's place in `envs`:
+    # an instance's draws never depend on which of its neighbours are still running
+    noise_rngs = [np.random.default_rng([seed, 0, k]) for k in range(B)]
+    escape_rngs = [np.random.default_rng([seed, 1, k]) for k in range(B)]
+    ties_rng = np.random.default_rng([seed, 2])
     still = np.zeros((B, n), int)                     # steps each agent has not moved
     pibt = None
     if policy == "pibt":
@@ -120,12 +124,13 @@ def run_envs(envs: list, policy, progress: bool = False, desc: str = "", *,
             hidden[live] = h.view(len(live), n, -1)
             actions = actions.reshape(len(live), n)
         if epsilon > 0:
-            noise = rng.random(actions.shape) < epsilon
-            actions = np.where(noise, rng.integers(len(env.ACTIONS), size=actions.shape), actions)
+            noise = np.stack([noise_rngs[k].random(n) for k in live]) < epsilon
+            moves = np.stack([noise_rngs[k].integers(len(env.ACTIONS), size=n) for k in live])
+            actions = np.where(noise, moves, actions)
         if escape > 0:
             stalled = still[live] >= escape
-            actions = np.where(stalled, escape_rng.integers(len(env.ACTIONS), size=actions.shape),
-                               actions)
+            moves = np.stack([escape_rngs[k].integers(len(env.ACTIONS), size=n) for k in live])
+            actions = np.where(stalled, moves, actions)
         if record:
             taken.append(np.full((B, n), -1))
             taken[-1][live] = actions
@@ -268,8 +273,7 @@ class Log:
     def __init__(self, path: Path, columns: list, write_header: bool):
         self.path, self.columns, self.printed = path, columns, False
         if write_header:
-            with open(path, "w", newline="") as f:
-                csv.writer(f).writerow(columns)
+            write_csv_atomic(path, None, [columns])
 
     def write(self, row: dict, echo=print):
         with open(self.path, "a", newline="") as f:
@@ -299,8 +303,7 @@ def trim_log(path: Path, updates: int):
     header = rows[0] if rows else COLUMNS
     keep = [r for r in rows[1:] if len(r) == len(header) and r[0].isdigit()
             and int(r[0]) <= updates]
-    with open(path, "w", newline="") as f:
-        csv.writer(f).writerows([header] + keep)
+    write_csv_atomic(path, None, [header] + keep)
 
 
 def read_log(path) -> dict:
@@ -347,7 +350,7 @@ def plot_log(path, out_png=None):
           title="validation success against time")
     b.legend(fontsize=8)
     if out_png is not None:
-        fig.savefig(out_png, dpi=110)
+        replace_atomic(out_png, lambda tmp: fig.savefig(tmp, format="png", dpi=110))
     return fig
 
 
@@ -384,13 +387,13 @@ def animate(obstacles, starts, goals, policies: dict, out, max_steps: int,
     return frames
 
 
-def _policy(name: str):
+def _policy(name: str, precision: str = "auto"):
     """(policy, table title, short label) for "greedy", "pibt" or a checkpoint path."""
     if name == "greedy":
         return "greedy", "greedy shortest-path follower", "greedy"
     if name == "pibt":
         return "pibt", "PIBT, centralised one-step planner (the prior's expert)", "PIBT"
-    net, cfg = load_policy(name)
+    net, cfg = load_policy(name, precision=precision)
     term, alpha, preset = cfg.get("term", "?"), cfg.get("alpha", "?"), cfg.get("preset", "?")
     alpha_text = f"{alpha:g}" if isinstance(alpha, (int, float)) else str(alpha)
     return (net, f"{relative(name)} (term={term}, alpha={alpha_text}, preset={preset})",
@@ -398,12 +401,17 @@ def _policy(name: str):
                                                  else ""))
 
 
-def job_instances(path, random, seed: int) -> tuple:
+RANDOM_INSTANCES = env.TESTSET_SIZE
+
+
+def job_instances(path, random, seed: int, limit: int | None = None) -> tuple:
     """(maps, starts, goals) of one job: the file at `path`, or with `random`
-    = (size, agents), fresh instances made like the test sets from `seed`."""
+    = (size, agents), fresh instances made like the test sets from `seed`
+    (only the first `limit`: instance k is seeded by k, so they are the same)."""
     if random is None:
         return env.load_instances(path)
-    return env.generate_instances(*random, env.TESTSET_SIZE, env.TESTSET_DENSITY, seed)
+    count = min(limit or RANDOM_INSTANCES, RANDOM_INSTANCES)
+    return env.generate_instances(*random, count, env.TESTSET_DENSITY, seed)
 
 
 HEADER = (f"{'instances':<28}{'agents':>7}{'success %':>11}{'avg steps':>11}"
@@ -436,7 +444,33 @@ def at_least(low: int):
     return integer
 
 
+def number(low: float = -math.inf, high: float = math.inf):
+    """An argparse type: a finite number in [low, high]."""
+    def real(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            value = math.nan
+        if not (math.isfinite(value) and low <= value <= high):
+            bounds = " and ".join(t for t in (f">= {low:g}" if low > -math.inf else "",
+                                              f"<= {high:g}" if high < math.inf else "") if t)
+            wanted = f"a finite number {bounds}".strip()
+            raise argparse.ArgumentTypeError(f"must be {wanted}, got {text!r}")
+        return value
+    return real
+
+
 def main(argv=None):
+    try:
+        _main(argv)
+    except BrokenPipeError:                 # | head: the reader has gone; end quietly
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        sys.exit(1)
+    except KeyboardInterrupt:
+        sys.exit("interrupted")
+
+
+def _main(argv=None):
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--checkpoint", default=str(DEFAULT_CHECKPOINT),
@@ -467,6 +501,9 @@ def main(argv=None):
                         "(the stall escape; its own history only) [0: off]")
     p.add_argument("--random-ties", action="store_true",
                    help="greedy and pibt break ties between equal moves at random (seeded)")
+    p.add_argument("--precision", choices=PRECISIONS, default="auto",
+                   help="the encoder's arithmetic: auto (bf16 only where this CPU or GPU runs it "
+                        "natively), float32 or bf16; a policy file does not choose it [auto]")
     p.add_argument("--threads", type=at_least(1), default=1,
                    help="torch threads; 1 is fastest on a 2-core machine, busy or idle "
                         "(benchmarks/eval_threads.py) [1]")
@@ -508,14 +545,20 @@ def main(argv=None):
     torch.set_num_threads(args.threads)
     try:
         policy, title, label = _policy(args.checkpoint if args.policy == "network"
-                                       else args.policy)
-        versus = [_policy(name) for name in args.versus or []]
+                                       else args.policy, args.precision)
+        versus = [_policy(name, args.precision) for name in args.versus or []]
     except (ValueError, OSError) as err:
         sys.exit(f"error: {err}")
     if args.gif:
         return gif(args, jobs[0], [(policy, label)] + [(v[0], v[2]) for v in versus])
+    for size, agents in args.random or []:   # before 200 instances are built
+        need = min(args.limit or RANDOM_INSTANCES, RANDOM_INSTANCES) * size * size * agents * 4
+        if need > 2 ** 32:
+            sys.exit(f"error: --random {size} {agents}: its distance maps would need about "
+                     f"{need / 2 ** 30:.0f} GiB (at most 4 GiB; try --limit)")
     try:                                    # every file read and checked before any work
-        loaded = [(path, job_instances(path, random, args.seed)) for path, random in jobs]
+        loaded = [(path, job_instances(path, random, args.seed, args.limit))
+                  for path, random in jobs]
         for path, instances in loaded:
             maps, starts = instances[0][:args.limit], instances[1][:args.limit]
             need = maps.size * starts.shape[1] * 4           # the int32 distance maps
@@ -529,7 +572,8 @@ def main(argv=None):
         (args.random_ties, "random ties"), (args.epsilon, f"epsilon {args.epsilon:g}"),
         (args.escape, f"stall escape after {args.escape} steps")) if on)
     not_protocol = args.epsilon or args.escape
-    print(title + (f", {variant}" if variant else "")
+    encoder = f", encoder {policy.precision}" if isinstance(policy, Network) else ""
+    print(title + encoder + (f", {variant}" if variant else "")
           + (" (not the test protocol)" if not_protocol else ""))
     print(HEADER, flush=True)
     rows = []
@@ -542,7 +586,8 @@ def main(argv=None):
     if args.json is not None:
         try:
             record = dict(policy=title, protocol=variant or "argmax (the test protocol)",
-                          results=rows)
+                          **({"precision": policy.precision} if isinstance(policy, Network)
+                             else {}), results=rows)
             write_text_atomic(args.json, json.dumps(record, indent=1), inputs, "--json")
         except (ValueError, OSError) as err:
             sys.exit(f"error: {err}")

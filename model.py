@@ -20,10 +20,13 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import csv
 import dataclasses
+import io
 import os
 import pickle
 import re
+import shutil
 import warnings
 from pathlib import Path
 
@@ -51,13 +54,47 @@ class ModelConfig:
     """an agent listens to at most this many nearest agents in its view"""
     obs_radius: int = 4
     obs_channels: int = 6
-    bf16_encoder: bool = False
-    """run the conv encoder under bfloat16 autocast (2x faster on CPU); the
-    recurrent core and the Q head stay float32, where 0.005 reward gaps live"""
 
 
 PAPER = ModelConfig()
-SMALL = ModelConfig(channels=32, hidden=64, bf16_encoder=True)
+SMALL = ModelConfig(channels=32, hidden=64)
+
+PRECISIONS = ("auto", "float32", "bf16")
+LEGACY_MODEL_KEYS = ("bf16_encoder",)
+"""model_config keys of older policy files, read and ignored: the encoder's precision
+is chosen where the network runs (`resolve_precision`), not stored with its weights"""
+
+
+def native_bf16(device="cpu") -> bool:
+    """Whether `device` runs bfloat16 matrix work in hardware: on CPU, AVX512-BF16 or AMX
+    (torch's AVX512 kernels in use, not capped by ATEN_CPU_CAPABILITY / ONEDNN_MAX_CPU_ISA);
+    on CUDA, torch.cuda.is_bf16_supported(). Elsewhere oneDNN emulates it, ~10x slower
+    than float32 (docs/experiments.md §7)."""
+    device = torch.device(device)
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    if device.type != "cpu" or torch.backends.cpu.get_cpu_capability() != "AVX512":
+        return False
+    isa = os.environ.get("ONEDNN_MAX_CPU_ISA", "ALL").upper()
+    if isa != "ALL" and not isa.startswith(("AVX512_CORE_BF16", "AVX512_CORE_AMX", "AVX10")):
+        return False
+    hw = getattr(torch.cpu, "_is_avx512_bf16_supported", lambda: False)()
+    return bool(hw or getattr(torch.cpu, "_is_amx_tile_supported", lambda: False)())
+
+
+def resolve_precision(choice: str = "auto", device="cpu") -> str:
+    """"float32" or "bf16" for the conv encoder: `auto` takes bf16 only where it is native."""
+    if choice not in PRECISIONS:
+        raise ValueError(f"precision must be one of {PRECISIONS}, got {choice!r}")
+    if choice == "auto":
+        return "bf16" if native_bf16(device) else "float32"
+    return choice
+
+
+def cpu_description() -> str:
+    """What a speed figure was measured on: torch's CPU capability and native bf16."""
+    return (f"{torch.backends.cpu.get_cpu_capability()}, native bf16: "
+            f"{'yes' if native_bf16('cpu') else 'no'}")
 
 
 class ResBlock(nn.Module):
@@ -67,19 +104,21 @@ class ResBlock(nn.Module):
         self.conv2 = nn.Conv2d(channels, channels, 3, padding=1)
 
     def forward(self, x):
-        return F.relu(x + self.conv2(F.relu(self.conv1(x))))
+        y = self.conv2(F.relu(self.conv1(x), inplace=True))   # in place: fewer copies
+        return F.relu(y.add_(x), inplace=True)
 
 
 class Network(nn.Module):
     def __init__(self, config: ModelConfig = PAPER):
         super().__init__()
         self.config = c = config
+        self.precision = "float32"      # of the encoder; set_precision, never the policy file
         view = 2 * c.obs_radius + 1
         self.latent = 16 * (view - 2) ** 2              # 16 * 7 * 7 = 784 for radius 4
         self.encoder = nn.Sequential(
-            nn.Conv2d(c.obs_channels, c.channels, 3), nn.ReLU(),   # no padding: 9x9 -> 7x7
+            nn.Conv2d(c.obs_channels, c.channels, 3), nn.ReLU(inplace=True),   # 9x9 -> 7x7
             ResBlock(c.channels), ResBlock(c.channels), ResBlock(c.channels),
-            nn.Conv2d(c.channels, 16, 1), nn.ReLU(),
+            nn.Conv2d(c.channels, 16, 1), nn.ReLU(inplace=True),
             nn.Flatten(),
         ).to(memory_format=torch.channels_last)
         self.recurrent = nn.GRUCell(self.latent, c.hidden)
@@ -92,10 +131,22 @@ class Network(nn.Module):
         self.advantage = nn.Linear(c.hidden, NUM_ACTIONS)
         self.state_value = nn.Linear(c.hidden, 1)
 
-    def encode(self, obs: torch.Tensor) -> torch.Tensor:
-        """(N, 6, 9, 9) -> (N, 784) float32."""
+    def set_precision(self, choice: str = "auto") -> "Network":
+        """The encoder's precision on this network's device: float32, bf16
+        (autocast; the recurrent core and Q head stay float32, where 0.005
+        reward gaps live) or auto (bf16 only where native)."""
+        self.precision = resolve_precision(choice, self.advantage.weight.device)
+        return self
+
+    def encode(self, obs: torch.Tensor, valid: torch.Tensor | None = None) -> torch.Tensor:
+        """(N, 6, 9, 9) -> (N, 784) float32; where `valid` (N,) is False
+        (padding) the encoder is skipped and the latent is 0."""
+        if valid is not None and not bool(valid.all()):
+            latent = obs.new_zeros(len(obs), self.latent)
+            latent[valid] = self.encode(obs[valid])
+            return latent
         obs = obs.contiguous(memory_format=torch.channels_last)  # 1.3x faster convs on CPU
-        with torch.autocast(obs.device.type, torch.bfloat16, enabled=self.config.bf16_encoder):
+        with torch.autocast(obs.device.type, torch.bfloat16, enabled=self.precision == "bf16"):
             return self.encoder(obs).float()
 
     def initial_hidden(self, n: int) -> torch.Tensor:
@@ -144,10 +195,13 @@ class Network(nn.Module):
         T calls of `step`; where `valid` (T, N) is False (padding) the hidden
         state is carried through unchanged."""
         T, N = obs.shape[:2]
-        latent = self.encode(obs.flatten(0, 1)).view(T, N, -1)    # all T at once: cheaper
+        if T == 0:
+            return obs.new_zeros(0, N, NUM_ACTIONS), hidden
+        flat_valid = None if valid is None else valid.flatten()
+        latent = self.encode(obs.flatten(0, 1), flat_valid).view(T, N, -1)  # all T at once
         qs = []
-        for t in range(T):
-            q, h = self.core(latent[t], hidden, comm[t])
+        for t, step_latent in enumerate(latent.unbind(0)):  # unbind: one backward, not T
+            q, h = self.core(step_latent, hidden, comm[t])
             hidden = h if valid is None else torch.where(valid[t, :, None], h, hidden)
             qs.append(q)
         return torch.stack(qs), hidden
@@ -249,6 +303,23 @@ def write_text_atomic(path, text: str, inputs=(), what: str = ""):
     replace_atomic(path, lambda tmp: Path(tmp).write_text(text), inputs, what)
 
 
+def write_csv_atomic(path, fieldnames, rows, inputs=(), what: str = ""):
+    """A CSV of dict rows (or of lists, for fieldnames=None) through replace_atomic."""
+    text = io.StringIO()
+    if fieldnames is None:
+        csv.writer(text).writerows(rows)
+    else:
+        w = csv.DictWriter(text, fieldnames=list(fieldnames))
+        w.writeheader()
+        w.writerows(rows)
+    write_text_atomic(path, text.getvalue(), inputs, what)
+
+
+def copy_atomic(source, path):
+    """A copy of `source` through replace_atomic."""
+    replace_atomic(path, lambda tmp: shutil.copyfile(source, tmp), [source])
+
+
 def one_line(err: Exception, limit: int = 240) -> str:
     text = " ".join(str(err).split()) or type(err).__name__
     return text if len(text) <= limit else text[:limit - 3] + "..."
@@ -279,11 +350,41 @@ def check_new_run_dir(out, echo=print) -> None:
                          f"--resume {out}, or choose another --out")
 
 
+def _lock_holder(lock: Path):
+    """The live process id a RUN/.lock names; None when its process is gone.
+    A lock that names no process id is refused with a line saying so."""
+    try:
+        text = lock.read_text().strip()
+    except FileNotFoundError:
+        return None
+    except OSError as err:
+        raise ValueError(f"{lock} cannot be read ({one_line(err)}); remove it if no run uses "
+                         f"{lock.parent}") from None
+    if not re.fullmatch(r"[1-9][0-9]{0,9}", text):
+        raise ValueError(f"{lock} does not hold a process id (it holds {text[:40]!r}); remove "
+                         f"it if no run uses {lock.parent}")
+    try:
+        os.kill(int(text), 0)
+    except ProcessLookupError:
+        return None
+    except (OverflowError, ValueError):
+        return None
+    except PermissionError:
+        pass                                    # alive, someone else's
+    return int(text)
+
+
+_HELD: set = set()       # run folders this process has locked
+
+
 @contextlib.contextmanager
 def run_lock(out):
-    """RUN/.lock, created exclusively with this process's id, removed at the
-    end: a second process on the same run folder is refused. A lock left by a
-    process that no longer exists is taken over. Creates the folder, and
+    """RUN/.lock holding this process's id, created atomically with its content
+    and removed at the end: a second process on the same run folder is
+    refused (one lock for every run folder: train.train, its command line and
+    the experiments that replace folders all take it). A lock left by a process
+    that no longer exists is taken over; a lock this process already holds is
+    entered again (train.train inside train.main). Creates the folder, and
     removes it again when it is left empty (a refused run). None: no lock."""
     if out is None:
         yield
@@ -291,32 +392,64 @@ def run_lock(out):
     created = not Path(out).exists()
     Path(out).mkdir(parents=True, exist_ok=True)
     lock = Path(out) / ".lock"
-    for _ in range(2):
-        try:
-            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
-            break
-        except FileExistsError:
+    mine = str(os.getpid())
+    key = Path(out).resolve()
+    if key in _HELD:
+        yield
+        return
+    staged = Path(out) / f".lock.{mine}.tmp"
+    staged.write_text(mine)
+    try:
+        for _ in range(2):
             try:
-                pid = int(lock.read_text().strip() or -1)
-                os.kill(pid, 0)
-            except ProcessLookupError:
-                lock.unlink(missing_ok=True)             # its process is gone: stale
-                continue
-            except (ValueError, OSError):
-                pass
-            raise ValueError(f"{out} is in use by another process (its {lock.name} names process "
-                             f"{lock.read_text().strip() if lock.exists() else '?'}); wait for it "
-                             f"to end, or remove {lock} if it has") from None
-    else:
-        raise ValueError(f"cannot lock {out}")
-    with os.fdopen(fd, "w") as f:
-        f.write(str(os.getpid()))
+                os.link(staged, lock)               # fails if a lock exists: no empty window
+                break
+            except FileExistsError:
+                holder = _lock_holder(lock)
+                if holder is None:
+                    lock.unlink(missing_ok=True)    # its process is gone: stale
+                    continue
+                raise ValueError(f"{out} is in use by another process ({holder}, its "
+                                 f"{lock.name}); wait for it to end, or remove {lock} if it "
+                                 "has") from None
+        else:
+            raise ValueError(f"cannot lock {out}")
+    finally:
+        staged.unlink(missing_ok=True)
+    _HELD.add(key)
     try:
         yield
     finally:
+        _HELD.discard(key)
         lock.unlink(missing_ok=True)
-        if created and not any(Path(out).iterdir()):
+        if created and Path(out).is_dir() and not any(Path(out).iterdir()):
             Path(out).rmdir()
+
+
+def clear_run_dir(out):
+    """Empty the run folder `out` for a new run, under its lock: a folder a live
+    process holds is refused, never touched. Leaves the folder (empty) in place."""
+    out = Path(out)
+    if not out.exists():
+        return
+    if not out.is_dir():
+        raise ValueError(f"{out} is not a folder")
+    with run_lock(out):
+        for item in out.iterdir():
+            if item.name == ".lock":
+                continue
+            if item.is_dir() and not item.is_symlink():
+                shutil.rmtree(item)
+            else:
+                item.unlink()
+
+
+def remove_stale_temporaries(folder):
+    """*.tmp.* files that a write killed before its rename left in `folder`."""
+    for item in Path(folder).glob("*.tmp*"):
+        if item.is_file() and not item.name.startswith(".lock"):
+            with contextlib.suppress(OSError):
+                item.unlink()
 
 
 def reschedule(sched, lr: float, milestones: list):
@@ -500,15 +633,18 @@ def check_run_config(path, config: dict):
         raise ValueError(f"{path}: its config's alpha must be a number in [0, 1], got {alpha!r}")
 
 
-def load_policy(path, device="cpu", check_config=None) -> tuple:
+def load_policy(path, device="cpu", check_config=None, precision: str = "auto") -> tuple:
     """(Network in eval mode, the training config it was saved with, a dict)
     from policy.pt or checkpoint.pt; train.Config.from_dict makes it a Config.
+    The encoder runs at `precision` (resolve_precision), whatever the file was trained at.
     Its config is checked by `check_config(config)` when given (train passes
     Config.from_dict(...).check), else by check_run_config."""
     state = load_checkpoint(path, expect_format=None)
     config = state["config"]
     if state["format"] == POLICY_FORMAT:
-        weights, model_config = state["model"], state["model_config"]
+        weights, model_config = state["model"], dict(state["model_config"])
+        for key in LEGACY_MODEL_KEYS:
+            model_config.pop(key, None)
     else:
         names = {f.name for f in dataclasses.fields(ModelConfig)}
         weights = state["learner"]["net"]
@@ -528,7 +664,7 @@ def load_policy(path, device="cpu", check_config=None) -> tuple:
     except (TypeError, RuntimeError, KeyError, ValueError) as err:
         raise ValueError(f"{path}: its weights do not fit its own model config "
                          f"({one_line(err)})") from None
-    return net.to(device).eval(), config
+    return net.to(device).eval().set_precision(precision), config
 
 
 def resolve_device(name: str) -> torch.device:

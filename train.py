@@ -1,7 +1,7 @@
 """Train CoRS-DHC in one process: IQL over a shared DHC network, CoRS rewards.
 
-    python train.py                          # the CPU preset (about 45 min on 2 cores)
-    python train.py --preset smoke           # TIME_SMOKE, to see every piece run
+    python train.py                          # the CPU preset (about an hour on 2 cores)
+    python train.py --preset smoke           # about 15 s, to see every piece run
     python train.py --term none              # plain DHC rewards
     python train.py --resume runs/NAME       # continue a killed run
 
@@ -21,6 +21,7 @@ import json
 import math
 import re
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -33,9 +34,10 @@ import cors
 import evaluate
 import planners
 from env import CONFLICT_RULES, GridEnv, Rewards, _is_real, random_instance
-from model import (CHECKPOINT_FORMAT, ModelConfig, Network, check_limits, check_new_run_dir,
-                   comm_neighbours, load_checkpoint, load_policy, one_line, policy_state,
-                   reschedule, resolve_device, run_lock, save_atomic, write_text_atomic)
+from model import (CHECKPOINT_FORMAT, PRECISIONS, ModelConfig, Network, check_limits,
+                   check_new_run_dir, comm_neighbours, load_checkpoint, load_policy, one_line,
+                   policy_state, remove_stale_temporaries, reschedule, resolve_device, run_lock,
+                   save_atomic, write_text_atomic)
 
 
 # ============================================================== config
@@ -64,6 +66,11 @@ TYPES = {int: (lambda v: isinstance(v, (int, np.integer)) and not isinstance(v, 
                                                         for x in v), "a tuple of finite numbers")}
 
 
+LEGACY_FIELDS = ("bf16_encoder",)
+"""fields of older config.json / policy files, read and ignored: the encoder's precision
+is now chosen at run time (--precision), never by the file (docs/differences.md 30)"""
+
+
 def setting(default, rule=ANY, doc: str = ""):
     return dataclasses.field(default=default, metadata=dict(rule=rule, doc=doc))
 
@@ -84,7 +91,9 @@ class Config:
     # -- network (docs/design.md §3)
     channels: int = setting(32, ge(1), "encoder width C (paper: 128)")
     hidden: int = setting(64, ge(1), "GRU hidden size H (paper: 256)")
-    bf16_encoder: bool = setting(True, ANY, "bfloat16 autocast in the conv encoder (CPU speed)")
+    precision: str = setting("auto", one_of(PRECISIONS), "the conv encoder's precision: auto "
+                             "(bf16 where the CPU or GPU runs it natively, else float32), float32 "
+                             "or bf16 (emulated, ~10x slower, where not native)")
     # -- curriculum (paper §V; DHC)
     start_agents: int = setting(1, ge(1))
     start_size: int = setting(10, ge(2))
@@ -147,18 +156,21 @@ class Config:
     # -- run
     log_every: int = setting(50, ge(1))
     checkpoint_every: int = setting(500, ge(1))
-    threads: int = setting(2, ge(1))
+    threads: int = setting(1, ge(1), "torch threads in each of the two loops (acting, learning)")
+    overlap: bool = setting(True, ANY, "act in a second thread while the learner updates, on "
+                            "the second core; the results are the same without it")
     device: str = setting("cpu", (lambda v: re.fullmatch(r"cpu|auto|cuda(:\d+)?", v) is not None,
                                   "cpu, cuda, cuda:N or auto"), "auto: cuda when present")
 
     def model_config(self) -> ModelConfig:
-        return ModelConfig(self.channels, self.hidden, bf16_encoder=self.bf16_encoder)
+        return ModelConfig(self.channels, self.hidden)
 
     @classmethod
     def from_dict(cls, saved) -> "Config":
         """A config as config.json or a policy file stores it (lists for tuples)."""
         if not isinstance(saved, dict):
             raise ValueError(f"a saved config must be a dict of fields, got {type(saved).__name__}")
+        saved = {k: v for k, v in saved.items() if k not in LEGACY_FIELDS}
         unknown = set(saved) - {f.name for f in dataclasses.fields(cls)}
         if unknown:
             raise ValueError(f"saved config has fields this code does not know: {sorted(unknown)}")
@@ -203,18 +215,25 @@ class Config:
 
 
 PRESETS = {
-    # Proves every piece runs; the tests use it. TIME_SMOKE on this 2-core CPU.
+    # Proves every piece runs; the tests use it. About 15 s on a 2-core AVX2 CPU.
     "smoke": dict(channels=8, hidden=16, max_agents=3, max_size=15, num_envs=4,
                   agent_steps_per_update=64, buffer_agent_steps=20_000, learning_starts=300,
                   episode_steps=64, batch_size=8, seq_len=8, burn_in=2, updates=40,
                   target_every=10, log_every=10, checkpoint_every=20, lr=1e-3,
                   eval_every=20, val_agents=(1, 2), val_size=10, val_instances=5, threads=1),
-    # What `python train.py` runs: about 45 minutes on this 2-core CPU; the
-    # recipe the ablation chose (docs/experiments.md).
-    "cpu": dict(updates=6000, prior="pibt", demo_envs=4, curriculum=False, max_agents=16,
-                lr=1e-3, lr_milestones=(0.5, 0.8)),
+    # What `python train.py` runs: about an hour on a 2-core AVX2 CPU (65 min
+    # measured beside another run). The recipe the ablation chose
+    # (docs/experiments.md §2) with a 16-channel encoder and 3600 updates,
+    # the cut that fits the hour (§7).
+    "cpu": dict(channels=16, updates=3600, prior="pibt", demo_envs=4, curriculum=False,
+                max_agents=16, lr=1e-3, lr_milestones=(0.5, 0.8)),
+    # The recipe of the shipped checkpoints/cpu_max.pt and of the experiments (ablation,
+    # crowds, CoRS-DHC against DHC, Fig. 4), which pin it: the 32/64 network, 6000
+    # updates; 45 min on a CPU with native bf16, about 3 h on an AVX2 one (§7).
+    "cpu-wide": dict(updates=6000, prior="pibt", demo_envs=4, curriculum=False, max_agents=16,
+                     lr=1e-3, lr_milestones=(0.5, 0.8)),
     # The paper's sizes and schedule (§V), for a GPU.
-    "paper": dict(channels=128, hidden=256, bf16_encoder=False, batch_size=192,
+    "paper": dict(channels=128, hidden=256, precision="float32", batch_size=192,
                   lr=1e-4, target_every=2000, updates=500_000, learning_starts=50_000,
                   buffer_agent_steps=2_000_000, agent_steps_per_update=200,
                   checkpoint_every=5000, log_every=500, device="auto"),
@@ -514,11 +533,14 @@ class Actors:
                               t=env.t, obs=s["obs"], hidden=s["hidden"], record=record,
                               still=s["still"],
                               planner=None if planner is None else (planner.priority, planner.t)))
-        return {"slots": slots, "expert_rng": self.expert_rng.bit_generator.state}
+        return {"slots": slots, "expert_rng": self.expert_rng.bit_generator.state,
+                "rng": self.rng.bit_generator.state}
 
     def load_state_dict(self, state: dict):
         self.slots = []
         self.expert_rng.bit_generator.state = state["expert_rng"]
+        if "rng" in state:                  # checkpoints before the actors had their own
+            self.rng.bit_generator.state = state["rng"]
         for s in state["slots"]:
             env = self.make_env(s["obstacles"], s["starts"], s["goals"])
             env.env.positions, env.env.t = np.array(s["positions"]), s["t"]
@@ -556,6 +578,35 @@ class Actors:
                     shaped_return=float(rewards.sum(0).mean()), unlocked=unlocked)
 
 
+class Pending(list):
+    """Finished episodes held back from the replay until the update that ran
+    beside their collection is done (Actors.step adds to anything with .add)."""
+
+    add = list.append
+
+
+class Worker(threading.Thread):
+    """fn(*args) in a second thread; join() re-raises what it raised. Acting
+    is numpy and a small forward, learning is torch kernels that release the
+    GIL: on two cores the two overlap (docs/experiments.md §7)."""
+
+    def __init__(self, fn, *args):
+        super().__init__(daemon=True)
+        self.fn, self.args, self.error = fn, args, None
+        self.start()
+
+    def run(self):
+        try:
+            self.fn(*self.args)
+        except BaseException as err:      # noqa: BLE001 -- handed to the caller in join()
+            self.error = err
+
+    def join(self, timeout=None):
+        super().join(timeout)
+        if self.error is not None:
+            raise self.error
+
+
 # ============================================================== learner
 
 class Learner:
@@ -566,7 +617,7 @@ class Learner:
 
     def __init__(self, cfg: Config, net: Network, device):
         self.cfg, self.net, self.device = cfg, net, device
-        self.target = Network(net.config).to(device)
+        self.target = Network(net.config).to(device).set_precision(net.precision)
         self.target.load_state_dict(net.state_dict())
         self.target.requires_grad_(False)
         self.opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
@@ -687,6 +738,25 @@ def initial_network(cfg: Config, device, init: bool = True) -> Network:
 
 # ============================================================== the loop
 
+LAST_CHECKPOINT: dict = {}
+"""Where this process last saved a checkpoint (path, updates, out): what Ctrl-C reports."""
+
+
+def new_run_dir(cfg: Config) -> Path:
+    """runs/<preset>_<term>_a<alpha>_s<seed>_<time>, created here and by no one
+    else (a suffix -2, -3, ... when two runs start in the same second)."""
+    stem = (f"{cfg.preset}_{cfg.term}_a{cfg.alpha:g}_s{cfg.seed}_"
+            f"{time.strftime('%Y%m%d-%H%M%S')}")
+    Path("runs").mkdir(exist_ok=True)
+    for k in range(1, 1000):
+        out = Path("runs") / (stem if k == 1 else f"{stem}-{k}")
+        try:
+            out.mkdir()
+            return out
+        except FileExistsError:
+            continue
+    raise OSError(f"cannot create a new folder runs/{stem}-N")
+
 def resume(run_dir, updates: int | None = None, progress: bool = True, echo=None) -> dict:
     """Continue the run in `run_dir` from its checkpoint, with its own config;
     `updates` may extend it."""
@@ -707,6 +777,10 @@ def resume(run_dir, updates: int | None = None, progress: bool = True, echo=None
                   if k != "updates" and saved.get(k) != v)
     if diff:
         raise ValueError(f"{out}/checkpoint.pt does not match the run's config.json in {diff}")
+    made = state["learner"]["updates"] if isinstance(state.get("learner"), dict) else 0
+    if updates is not None and isinstance(made, int) and updates < made:
+        raise ValueError(f"--updates {updates} is below the {made} updates {out} has made; a run "
+                         "can be extended, never shortened")
     if updates is not None:
         cfg = dataclasses.replace(cfg, updates=updates)
     with run_lock(out):
@@ -724,7 +798,7 @@ def train(cfg: Config | None = None, out=None, progress: bool = True, echo=None,
     device = resolve_device(cfg.device)
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
-    net = initial_network(cfg, device, init=state is None)
+    net = initial_network(cfg, device, init=state is None).set_precision(cfg.precision)
     learner, replay, curriculum = Learner(cfg, net, device), Replay(cfg), Curriculum(cfg)
     counters = dict(env_steps=0, agent_steps=0, episodes=0, wall_s=0.0)
     try:
@@ -734,78 +808,100 @@ def train(cfg: Config | None = None, out=None, progress: bool = True, echo=None,
             curriculum.load_state_dict(state["curriculum"])
             counters = state["counters"]
             reschedule(learner.sched, cfg.lr, [int(f * cfg.updates) for f in cfg.lr_milestones])
-        actors = Actors(cfg, net, curriculum, rng)
+        actor_net = Network(net.config).to(device).set_precision(cfg.precision)
+        actor_net.load_state_dict(net.state_dict())
+        actor_net.requires_grad_(False)
+        actors = Actors(cfg, actor_net, curriculum, np.random.default_rng([cfg.seed, 1]))
         if state is not None:
-            actors.load_state_dict(state["actors"])
-            rng.bit_generator.state = state["numpy_rng"]    # after the fresh slots drew from it
+            actors.load_state_dict(state["actors"])         # after the fresh slots drew
+            rng.bit_generator.state = state["numpy_rng"]
             torch.set_rng_state(state["torch_rng"])
     except (KeyError, TypeError, ValueError, IndexError, AttributeError, RuntimeError) as err:
         raise ValueError(f"{out}/checkpoint.pt has a malformed entry ({one_line(err)})") from None
     validation = evaluate.Validation(cfg) if cfg.eval_every else None
-    out = Path(out) if out is not None else Path("runs") / (
-        f"{cfg.preset}_{cfg.term}_a{cfg.alpha:g}_s{cfg.seed}_{time.strftime('%Y%m%d-%H%M%S')}")
-    out.mkdir(parents=True, exist_ok=True)
-    write_text_atomic(out / "config.json", json.dumps(dataclasses.asdict(cfg), indent=1))
-    fresh_log = state is None or not (out / "log.csv").is_file()
-    if not fresh_log:
-        evaluate.trim_log(out / "log.csv", learner.updates)
-    log = evaluate.Log(out / "log.csv", evaluate.COLUMNS + (validation.columns() if validation
-                                                             else []), write_header=fresh_log)
-    if state is not None:
-        say(f"resumed {out} at update {learner.updates}")
+    out = Path(out) if out is not None else new_run_dir(cfg)
+    with run_lock(out):                   # one lock for every run folder (model.run_lock)
+        remove_stale_temporaries(out)
+        write_text_atomic(out / "config.json", json.dumps(dataclasses.asdict(cfg), indent=1))
+        fresh_log = state is None or not (out / "log.csv").is_file()
+        if not fresh_log:
+            evaluate.trim_log(out / "log.csv", learner.updates)
+        log = evaluate.Log(out / "log.csv", evaluate.COLUMNS + (validation.columns() if validation
+                                                                 else []), write_header=fresh_log)
+        if state is not None:
+            say(f"resumed {out} at update {learner.updates}")
 
-    def checkpoint():
-        save_atomic({"format": CHECKPOINT_FORMAT, "config": dataclasses.asdict(cfg),
-                     "learner": learner.state_dict(), "replay": replay.state_dict(),
-                     "curriculum": curriculum.state_dict(), "actors": actors.state_dict(),
-                     "counters": counters, "numpy_rng": rng.bit_generator.state,
-                     "torch_rng": torch.get_rng_state()},
-                    out / "checkpoint.pt")
-        save_atomic(policy_state(net, dataclasses.asdict(cfg), counters), out / "policy.pt")
+        def checkpoint():
+            save_atomic({"format": CHECKPOINT_FORMAT, "config": dataclasses.asdict(cfg),
+                         "learner": learner.state_dict(), "replay": replay.state_dict(),
+                         "curriculum": curriculum.state_dict(), "actors": actors.state_dict(),
+                         "counters": counters, "numpy_rng": rng.bit_generator.state,
+                         "torch_rng": torch.get_rng_state()},
+                        out / "checkpoint.pt")
+            save_atomic(policy_state(net, dataclasses.asdict(cfg), counters), out / "policy.pt")
+            LAST_CHECKPOINT.update(path=out / "checkpoint.pt", updates=learner.updates, out=out)
 
-    bar = tqdm(total=cfg.updates, initial=learner.updates, disable=not progress,
-               desc=out.name, unit="upd", dynamic_ncols=True, file=sys.stdout)
-    started = time.perf_counter()
-    wall_at_start = counters["wall_s"]
-    interval = dict(t=started, env_steps=counters["env_steps"], updates=learner.updates,
-                    metrics=[], episodes=[])
-    while learner.updates < cfg.updates:
-        collected = 0
-        while collected < cfg.agent_steps_per_update or replay.agent_steps < cfg.learning_starts:
+        bar = tqdm(total=cfg.updates, initial=learner.updates, disable=not progress,
+                   desc=out.name, unit="upd", dynamic_ncols=True, file=sys.stdout)
+        started = time.perf_counter()
+        wall_at_start = counters["wall_s"]
+        interval = dict(t=started, env_steps=counters["env_steps"], updates=learner.updates,
+                        metrics=[], episodes=[])
+
+        def collect(into, warm_up: bool = False):
+            """Act until agent_steps_per_update agent-steps are in; finished episodes go `into`."""
+            collected = 0
+            while collected < cfg.agent_steps_per_update:
+                n, finished = actors.step(into, warm_up=warm_up)
+                collected += n
+                counters["agent_steps"] += n
+                counters["env_steps"] += cfg.num_envs
+                counters["episodes"] += len(finished)
+                interval["episodes"] += finished
+
+        while replay.agent_steps < cfg.learning_starts:
             # random warm-up: an untrained net mostly stays; DHC's small epsilons teach little
-            warm_up = cfg.random_warm_up and replay.agent_steps < cfg.learning_starts
-            n, finished = actors.step(replay, warm_up=warm_up)
-            collected += n
-            counters["agent_steps"] += n
-            counters["env_steps"] += cfg.num_envs
-            counters["episodes"] += len(finished)
-            interval["episodes"] += finished
-        interval["metrics"].append(learner.update(replay, rng))
-        counters["wall_s"] = wall_at_start + time.perf_counter() - started
-        bar.update(1)
-        if learner.updates % cfg.log_every == 0 or learner.updates == cfg.updates:
-            row = summarize(interval, learner, curriculum, counters)
-            if validation and (learner.updates % cfg.eval_every == 0
-                               or learner.updates == cfg.updates):
-                t0 = time.perf_counter()
-                row.update(validation(net))
-                row["val_s"] = time.perf_counter() - t0
-                counters["wall_s"] = wall_at_start + time.perf_counter() - started
-                row["wall_s"] = round(counters["wall_s"], 1)
-            log.write(row, echo=say)
-            bar.set_postfix(success=f"{row['success']:.2f}", largest=row["largest"],
-                            **{f"val{n}": f"{row[f'val{n}_success']:.2f}"
-                               for n in evaluate.validation_agents(row)})
-            interval = dict(t=time.perf_counter(), env_steps=counters["env_steps"],
-                            updates=learner.updates, metrics=[], episodes=[])
-        if learner.updates % cfg.checkpoint_every == 0:
-            checkpoint()
-    bar.close()
-    checkpoint()
-    if len(evaluate.read_log(out / "log.csv")["update"]):
-        evaluate.plot_log(out / "log.csv", out / "curves.png")
-    return dict(out=out, counters=counters, curriculum=curriculum.success(),
-                updates=learner.updates, preset=cfg.preset)
+            collect(replay, warm_up=cfg.random_warm_up)
+        while learner.updates < cfg.updates:
+            # Update u learns from the replay as it was before this round's episodes, which the
+            # actors collect meanwhile with the weights before update u (actor_net): the same
+            # order with or without the second thread, so the same results.
+            pending = Pending()
+            if cfg.overlap:
+                acting = Worker(collect, pending)
+                interval["metrics"].append(learner.update(replay, rng))
+                acting.join()
+            else:
+                collect(pending)
+                interval["metrics"].append(learner.update(replay, rng))
+            for episode in pending:
+                replay.add(episode)
+            actor_net.load_state_dict(net.state_dict())
+            counters["wall_s"] = wall_at_start + time.perf_counter() - started
+            bar.update(1)
+            if learner.updates % cfg.log_every == 0 or learner.updates == cfg.updates:
+                row = summarize(interval, learner, curriculum, counters)
+                if validation and (learner.updates % cfg.eval_every == 0
+                                   or learner.updates == cfg.updates):
+                    t0 = time.perf_counter()
+                    row.update(validation(net))
+                    row["val_s"] = time.perf_counter() - t0
+                    counters["wall_s"] = wall_at_start + time.perf_counter() - started
+                    row["wall_s"] = round(counters["wall_s"], 1)
+                log.write(row, echo=say)
+                bar.set_postfix(success=f"{row['success']:.2f}", largest=row["largest"],
+                                **{f"val{n}": f"{row[f'val{n}_success']:.2f}"
+                                   for n in evaluate.validation_agents(row)})
+                interval = dict(t=time.perf_counter(), env_steps=counters["env_steps"],
+                                updates=learner.updates, metrics=[], episodes=[])
+            if learner.updates % cfg.checkpoint_every == 0:
+                checkpoint()
+        bar.close()
+        checkpoint()
+        if len(evaluate.read_log(out / "log.csv")["update"]):
+            evaluate.plot_log(out / "log.csv", out / "curves.png")
+        return dict(out=out, counters=counters, curriculum=curriculum.success(),
+                    updates=learner.updates, preset=cfg.preset)
 
 
 def summarize(interval: dict, learner: Learner, curriculum: Curriculum, counters: dict) -> dict:
@@ -875,6 +971,18 @@ def parse_args(argv=None):
     return args, overrides
 
 
+def interrupted_line(out) -> str:
+    """Ctrl-C's one line: the last checkpoint and how to go on from it."""
+    last = LAST_CHECKPOINT
+    if last:
+        return (f"interrupted: the last checkpoint is {last['path']} (update {last['updates']}); "
+                f"continue with: python train.py --resume {last['out']}")
+    if out is not None and (Path(out) / "checkpoint.pt").is_file():
+        return (f"interrupted before this run's first checkpoint; {out}/checkpoint.pt is the "
+                f"earlier one; continue with: python train.py --resume {out}")
+    return "interrupted before the first checkpoint: nothing to resume"
+
+
 def main(argv=None):
     args, overrides = parse_args(argv)
     try:
@@ -885,6 +993,11 @@ def main(argv=None):
             check_new_run_dir(args.out)           # None: a new timestamped folder
             with run_lock(args.out):              # creates --out; removed again if left empty
                 result = train(cfg, out=args.out, progress=not args.no_progress)
+    except KeyboardInterrupt:
+        for thread in threading.enumerate():      # the actors finish their round first
+            if thread is not threading.main_thread():
+                thread.join(timeout=120)
+        sys.exit(interrupted_line(args.resume or args.out))
     except (ValueError, OSError) as err:
         sys.exit(f"error: {err}")
     c = result["counters"]

@@ -1,1 +1,34 @@
-"""Speed tables for this machine: `python -m benchmarks.env_speed`, `python -m benchmarks.train_speed`, `python -m benchmarks.eval_threads`."""
+"""Speed tables for this machine: `python -m benchmarks.env_speed`,
+`python -m benchmarks.train_speed`, `python -m benchmarks.eval_threads`.
+
+Every table starts with `machine_line()`: the CPU capability torch uses and
+whether it runs bfloat16 natively, the two facts a speed figure depends on
+(docs/experiments.md §7). Counts on the command line go through `count`, so
+a zero or negative one is refused with one line, as in train.py.
+"""
+import argparse
+import os
+import sys
+
+import torch
+
+from evaluate import at_least
+from model import cpu_description
+
+
+def count(low: int = 1):
+    """An argparse type: an integer >= `low` (evaluate.py's rule)."""
+    return at_least(low)
+
+
+def threads(text: str) -> int:
+    value = count(1)(text)
+    if value > 4 * (os.cpu_count() or 1):
+        raise argparse.ArgumentTypeError(f"must be <= {4 * (os.cpu_count() or 1)} on this "
+                                         f"machine, got {value}")
+    return value
+
+
+def machine_line() -> str:
+    return (f"# CPU: {cpu_description()}; {os.cpu_count()} cores; torch {torch.__version__}; "
+            f"python {sys.version.split()[0]}")

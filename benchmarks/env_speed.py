@@ -14,6 +14,8 @@ import time
 import numpy as np
 
 import cors
+from benchmarks import count, machine_line
+from experiments.runner import cli
 from env import GridEnv, random_instance
 
 SETTINGS = [(40, 4), (40, 16), (40, 64), (80, 128)]
@@ -42,11 +44,12 @@ def measure(size, n, episodes, steps):
     return statistics.median(resets), statistics.median(step_times), statistics.median(term_times)
 
 
-def main():
+def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--episodes", type=int, default=5)
-    p.add_argument("--steps", type=int, default=100)
-    args = p.parse_args()
+    p.add_argument("--episodes", type=count(1), default=5)
+    p.add_argument("--steps", type=count(1), default=100)
+    args = p.parse_args(argv)
+    print(machine_line() + " (no network here: numpy only)")
     print(f"{'map':>6} {'agents':>6} {'reset ms':>9} {'step ms':>8} {'steps/s':>8} "
           f"{'agent-steps/s':>14} {'term ms':>8} {'term/step':>9}")
     for size, n in SETTINGS:
@@ -56,4 +59,4 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    cli(main)

@@ -15,6 +15,10 @@ import sys
 import time
 from pathlib import Path
 
+from benchmarks import count, machine_line
+from experiments.runner import cli
+from model import resolve_precision
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -25,23 +29,27 @@ def burn(stop_at: float):
 
 def timed(threads: int, limit: int) -> float:
     t0 = time.perf_counter()
-    subprocess.run([sys.executable, "evaluate.py", "--limit", str(limit), "--threads",
-                    str(threads)], cwd=ROOT, check=True, stdout=subprocess.DEVNULL)
+    done = subprocess.run([sys.executable, "evaluate.py", "--limit", str(limit), "--threads",
+                           str(threads)], cwd=ROOT, stdout=subprocess.DEVNULL)
+    if done.returncode:
+        sys.exit(f"error: evaluate.py --limit {limit} --threads {threads} exited "
+                 f"{done.returncode}")
     return time.perf_counter() - t0
 
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--limit", type=int, default=20)
-    p.add_argument("--reps", type=int, default=2)
+    p.add_argument("--limit", type=count(1), default=20)
+    p.add_argument("--reps", type=count(1), default=2)
     args = p.parse_args(argv)
-    print(f"evaluate.py --limit {args.limit} (shipped policy, 40x40 sets), wall seconds, "
-          f"min of {args.reps}; {os.cpu_count()} cores")
+    print(machine_line())
+    print(f"evaluate.py --limit {args.limit} (shipped policy, 40x40 sets, encoder "
+          f"{resolve_precision('auto')}), wall seconds, min of {args.reps}")
     print(f"{'machine':<10}{'load avg':>9}{'1 thread':>10}{'2 threads':>11}")
     for load in ("as is", "+ burners"):
         burners = []
-        if load == "loaded":
+        if load == "+ burners":
             stop = time.time() + 3600
             burners = [multiprocessing.Process(target=burn, args=(stop,))
                        for _ in range(os.cpu_count() or 1)]
@@ -58,4 +66,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    cli(main)

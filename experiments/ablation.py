@@ -11,16 +11,16 @@ results/ablation/NAME.csv, so the table survives the git-ignored runs/.
 """
 from __future__ import annotations
 
-import csv
 import sys
 
 import numpy as np
 
 import evaluate
+import model
 import train
 from experiments.runner import ROOT, cli, train_run
 
-SHORT = ["--updates", "500", "--eval-every", "100", "--log-every", "25", "--threads", "1"]
+SHORT = ["--preset", "cpu-wide", "--updates", "500", "--eval-every", "100", "--log-every", "25", "--threads", "1"]
 # The `cpu` preset as it stood before this ablation (pure RL, DHC's curriculum
 # to 10 agents, lr 3e-4 halved at 20 % / 60 %); every run starts from it.
 BEFORE = ["--prior", "none", "--demo-envs", "0", "--curriculum", "--max-agents", "10",
@@ -83,7 +83,7 @@ def summary(name: str) -> dict:
 
 def references() -> dict:
     """Validation success of the two non-learning policies, on the runs' instances."""
-    val = evaluate.Validation(train.make_config("cpu"))
+    val = evaluate.Validation(train.make_config("cpu-wide"))
     out = {}
     for policy in ("greedy", "pibt"):
         out[policy] = {n: evaluate.run_instances(*val.sets[n], policy, val.max_steps).solved.mean()
@@ -95,10 +95,7 @@ def table():
     rows = [summary(n) for n in RUNS if (RESULTS / f"{n}.csv").is_file()]
     if not rows:
         sys.exit("no ablation run yet: python -m experiments.ablation run base")
-    with open(ROOT / "results" / "ablation.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
+    model.write_csv_atomic(ROOT / "results" / "ablation.csv", rows[0], rows)
     vals = [k[4:] for k in rows[0] if k.startswith("end_") and not k.startswith("end_steps")]
     head = " / ".join(vals)
     print(f"| run | lever | value | success at update {rows[0]['half_update']} ({head} agents) "

@@ -7,7 +7,7 @@
     python -m experiments.cors_vs_dhc shaping                   # how much the term changes the reward
 
 Arms differ only in the reward: `none` (DHC), `max` (CoRS-DHC, Eq. 5, alpha
-0.1675), `average` (Eq. 2, alpha 0.1675). Everything else is the `cpu` preset
+0.1675), `average` (Eq. 2, alpha 0.1675). Everything else is the `cpu-wide` preset
 (the recipe experiments/ablation.py chose) cut to BUDGET. Two runs side by side
 with 1 thread each use both cores. Each run's log.csv and the evaluation JSON
 (with every instance's steps and success, so the arms pair on instances) go to
@@ -15,9 +15,7 @@ results/cors_vs_dhc/, because runs/ is git-ignored. The best seed of an arm is
 chosen on the validation instances (the last validation of its log), never on
 the test sets.
 """
-import csv
 import json
-import shutil
 import subprocess
 import sys
 
@@ -30,12 +28,13 @@ import model
 import train
 from experiments.runner import ROOT, cli, train_run
 from experiments.stats import paired, wilson
+from model import copy_atomic, write_csv_atomic
 
 ARMS = {"none": ["--term", "none"],
         "max": ["--term", "max", "--alpha", "0.1675"],
         "average": ["--term", "average", "--alpha", "0.1675"]}
 NAMES = {"none": "DHC", "max": "CoRS-DHC", "average": "CoRS-DHC, Eq. 2"}
-BUDGET = ["--updates", "1500", "--threads", "1"]
+BUDGET = ["--preset", "cpu-wide", "--updates", "1500", "--threads", "1"]
 LIMIT_40, LIMIT_80 = 100, 50            # instances per shipped set
 RUNS, RESULTS = ROOT / "runs" / "cmp", ROOT / "results" / "cors_vs_dhc"
 CHECKPOINTS = {"none": ROOT / "checkpoints" / "dhc.pt", "max": ROOT / "checkpoints" / "cors_dhc.pt"}
@@ -112,13 +111,13 @@ def collect() -> list:
 
 def compare(write: bool = True):
     """Print the tables; `write`: also results/cors_vs_dhc.csv."""
-    rows, seeds = collect(), seeds_by_arm()
-    arms = list(seeds)
+    seeds = seeds_by_arm()
+    if not any(seeds.values()):
+        raise ValueError(f"no per-seed results in {RESULTS} (run `python -m experiments."
+                         "cors_vs_dhc run ...` first); results/cors_vs_dhc.csv is left as it is")
+    rows, arms = collect(), list(seeds)
     if write:
-        with open(ROOT / "results" / "cors_vs_dhc.csv", "w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=list(rows[0]))
-            w.writeheader()
-            w.writerows(rows)
+        write_csv_atomic(ROOT / "results" / "cors_vs_dhc.csv", rows[0], rows)
 
     agents = sorted({r["agents"] for r in rows})
     print("Per policy, shipped 40x40 sets (first %d instances each): success %% [95 %% Wilson "
@@ -225,7 +224,7 @@ def main(argv):
     elif cmd == "best":
         for arm in [a for a in CHECKPOINTS if any(r[0] == a for r in finished_runs())]:
             seed = best_seed(arm)
-            shutil.copy(RUNS / f"{arm}_s{seed}" / "policy.pt", CHECKPOINTS[arm])
+            copy_atomic(RUNS / f"{arm}_s{seed}" / "policy.pt", CHECKPOINTS[arm])
             print(f"{NAMES[arm]}: seed {seed} -> {CHECKPOINTS[arm].relative_to(ROOT)}")
             evaluate_policy(str(CHECKPOINTS[arm]), f"{arm}_best", sizes=(80,), limit=LIMIT_80)
         if not (RESULTS / "greedy_80x80.json").is_file():

@@ -13,7 +13,6 @@ goal when the episode ends, a measure that still moves where success is 0.
 Runs: 1 thread, two side by side use both cores; logs and evaluations are
 copied to results/crowds/, so the table survives the git-ignored runs/.
 """
-import csv
 import json
 import sys
 from pathlib import Path
@@ -32,11 +31,11 @@ AGENTS, INSTANCES, SEED = (32, 64), 50, train.Config().val_seed
 RESULTS = ROOT / "results" / "crowds"
 CROWD = ["--crowd-agents", "32,64"]
 # Fine-tunes of the shipped policy at the default run's final learning rate.
-FINE_TUNE = ["--init", "checkpoints/cpu_max.pt", "--updates", "600", "--lr", "2.5e-4",
-             "--lr-milestones", "1", "--no-random-warm-up", "--eval-every", "300"]
-# The cpu recipe cut to 1500 updates, seed 1: the CoRS-DHC arm of
+FINE_TUNE = ["--preset", "cpu-wide", "--init", "checkpoints/cpu_max.pt", "--updates", "600",
+             "--lr", "2.5e-4", "--lr-milestones", "1", "--no-random-warm-up", "--eval-every", "300"]
+# The cpu-wide recipe cut to 1500 updates, seed 1: the CoRS-DHC arm of
 # experiments/cors_vs_dhc.py, whose seed-1 policy is checkpoints/cors_dhc.pt.
-SHORT = ["--updates", "1500", "--seed", "1"]
+SHORT = ["--preset", "cpu-wide", "--updates", "1500", "--seed", "1"]
 VAL32 = ["--val-agents", "1,4,8,16,32"]
 RUNS = {
     # name: (lever, value, flags; every run adds --threads 1)
@@ -51,7 +50,7 @@ RUNS = {
     "s1-crowd-cw3": ("+ prior weight where others are in view", "3, with crowds",
                      SHORT + CROWD + ["--prior-crowded-weight", "3"]),
     "s1-nstep5": ("n-step returns", "5 (cpu preset: 2)", SHORT + ["--n-step", "5"]),
-    "s1-fp32": ("bf16 encoder", "off (float32 throughout)", SHORT + ["--no-bf16-encoder"]),
+    "s1-fp32": ("bf16 encoder", "off (float32 throughout)", SHORT + ["--precision", "float32"]),
     "s1-target200": ("target-network period", "200 updates (cpu preset: 50)",
                      SHORT + ["--target-every", "200"]),
     "s1-replay2x": ("replay ratio", "200 agent-steps per update (cpu preset: 400)",
@@ -189,7 +188,7 @@ def evaluate_run(name: str):
     net = model.load_policy(policy)[0]
     result = dict(run=name, policy=str(Path(policy).relative_to(ROOT)), crowds=evaluation(net),
                   crowds_escape5=evaluation(net, escape=5))
-    (RESULTS / f"{name}.json").write_text(json.dumps(result, indent=1))
+    model.write_text_atomic(RESULTS / f"{name}.json", json.dumps(result, indent=1))
 
 
 def table():
@@ -225,10 +224,7 @@ def table():
                             for k in ("success", "arrived")},
                          **{f"escape_{k}_{n}": escaped[n][k] for n in AGENTS
                             for k in ("success", "arrived")}))
-    with open(ROOT / "results" / "crowds.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
+    model.write_csv_atomic(ROOT / "results" / "crowds.csv", rows[0], rows)
     print("| run | lever | value | updates | success 4 / 8 / 16 | 32 agents: success / arrived "
           "| 64 agents: success / arrived | with the escape: 32 | with the escape: 64 |")
     print("|---|---|---|---|---|---|---|---|---|")
@@ -249,7 +245,8 @@ def main(argv: list):
             d = diagnose(name)
             print_diagnosis(d)
             RESULTS.mkdir(parents=True, exist_ok=True)
-            (RESULTS / f"diagnose_{Path(name).stem}.json").write_text(json.dumps(d, indent=1))
+            model.write_text_atomic(RESULTS / f"diagnose_{Path(name).stem}.json",
+                                    json.dumps(d, indent=1))
     elif argv[0] == "list":
         for name, (lever, value, flags) in RUNS.items():
             print(f"{name:16} {lever:42} {value:42} {' '.join(flags)}")

@@ -17,9 +17,7 @@ Results go to results/fig4/ (runs/ is git-ignored); notebook 02 draws them.
 """
 import collections
 import copy
-import csv
 import dataclasses
-import shutil
 import sys
 
 import numpy as np
@@ -35,7 +33,8 @@ from experiments.runner import ROOT, cli
 RESULTS = ROOT / "results" / "fig4"
 WARM_START = ROOT / "checkpoints" / "cpu_max.pt"
 UPDATES = 300
-SETTING = dict(start_agents=10, max_agents=10, start_size=10, max_size=10, curriculum=False,
+SETTING = dict(channels=32, hidden=64,      # the warm start's network
+               start_agents=10, max_agents=10, start_size=10, max_size=10, curriculum=False,
                prior="none", demo_envs=0, lr=1e-4, lr_milestones=(1.0,), target_every=200,
                learning_starts=10_000, random_warm_up=False, eval_every=100, val_agents=(10,),
                val_size=10, val_instances=50, threads=1)
@@ -178,7 +177,7 @@ def train_twins(cfg: train.Config, behaviour, terms=("average", "max"),
 # ============================================================== the runs
 
 def config(alpha: float, seed: int, updates: int = UPDATES, **overrides) -> train.Config:
-    return train.make_config("cpu", **{**SETTING, "alpha": alpha, "seed": seed, "updates": updates,
+    return train.make_config("cpu-wide", **{**SETTING, "alpha": alpha, "seed": seed, "updates": updates,
                                    "init": str(WARM_START), **overrides})
 
 
@@ -189,20 +188,16 @@ def twins(alpha: float, seed: int, updates: int = UPDATES, progress: bool = Fals
     RESULTS.mkdir(parents=True, exist_ok=True)
     log = out["log"]
     path = RESULTS / f"twins{'_fresh' if fresh else ''}_a{alpha:g}_s{seed}.csv"
-    with open(path, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(list(log))
-        w.writerows(zip(*(log[k].tolist() for k in log)))
+    model.write_csv_atomic(path, None, [list(log)] + list(zip(*(log[k].tolist() for k in log))))
     return out
 
 
 def own(alpha: float, term: str, seed: int, updates: int = UPDATES):
     out = ROOT / "runs" / "fig4" / f"own_{term}_a{alpha:g}_s{seed}"
-    if out.exists():
-        shutil.rmtree(out)
+    model.clear_run_dir(out)               # under its lock: never a live run's folder
     train.train(config(alpha, seed, updates, term=term), out, progress=False, echo=lambda s: None)
     RESULTS.mkdir(parents=True, exist_ok=True)
-    shutil.copy(out / "log.csv", RESULTS / f"own_{term}_a{alpha:g}_s{seed}.csv")
+    model.copy_atomic(out / "log.csv", RESULTS / f"own_{term}_a{alpha:g}_s{seed}.csv")
 
 
 def read(path) -> dict:

@@ -16,6 +16,7 @@ import torch
 
 import env
 import evaluate
+from benchmarks import threads
 from experiments.runner import cli
 import planners
 from model import load_policy
@@ -52,11 +53,14 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("policy")
-    p.add_argument("--agents", nargs="+", type=int, default=[4, 16])
-    p.add_argument("--instances", type=int, default=30)
-    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--agents", nargs="+", type=evaluate.at_least(1), default=[4, 16])
+    p.add_argument("--instances", type=evaluate.at_least(1), default=30)
+    p.add_argument("--threads", type=threads, default=1)
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
+    for n in args.agents:
+        if 2 * n > 40 * 40:
+            p.error(f"--agents {n}: a 40x40 map holds at most {40 * 40 // 2} agents")
     net, _ = load_policy(args.policy)
     print(f"{'agents':>6} {'success':>8} {'agree, others in view':>22} {'agree, alone':>13}")
     for n in args.agents:

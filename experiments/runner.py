@@ -2,29 +2,34 @@
 (a fresh process per run, as a user would start it), its run folder under
 runs/ (git-ignored), its log.csv copied into results/ so the numbers outlive
 the folder."""
+import os
 import shutil
 import subprocess
 import sys
 from pathlib import Path
 
-from model import one_line
+from model import clear_run_dir, one_line, replace_atomic
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "results"
 
 
 def train_run(flags: list, out: Path, log_copy: Path) -> Path:
-    """Train with `flags` into the run folder `out` (replaced if it exists);
-    copies its log.csv to `log_copy`. Returns the run folder."""
+    """Train with `flags` into the run folder `out` (emptied first, under its
+    lock: a folder a live run holds is refused, never touched); copies its
+    log.csv to `log_copy`. Returns the run folder."""
     out, log_copy = Path(out), Path(log_copy)
-    if out.exists():
-        shutil.rmtree(out)
+    clear_run_dir(out)
     cmd = [sys.executable, str(ROOT / "train.py"), *map(str, flags), "--out", str(out),
            "--no-progress"]
     print(" ".join(cmd[1:]), flush=True)
-    subprocess.run(cmd, check=True, cwd=ROOT, stdout=subprocess.DEVNULL)
+    done = subprocess.run(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                          text=True)
+    if done.returncode:
+        last = done.stderr.strip().splitlines()[-1:] or ["(nothing on stderr)"]
+        raise RuntimeError(f"train.py for {out} exited {done.returncode}: {last[0]}")
     log_copy.parent.mkdir(parents=True, exist_ok=True)
-    shutil.copy(out / "log.csv", log_copy)
+    replace_atomic(log_copy, lambda tmp: shutil.copyfile(out / "log.csv", tmp))
     return out
 
 
@@ -33,5 +38,31 @@ def cli(main):
     stderr and a non-zero exit, never a traceback."""
     try:
         main(sys.argv[1:])
-    except (ValueError, OSError, KeyError, IndexError, subprocess.CalledProcessError) as err:
-        sys.exit(f"error: {one_line(err)}")
+    except KeyboardInterrupt:
+        sys.exit("interrupted")
+    except BrokenPipeError:
+        quiet_broken_pipe()
+    except Exception as err:              # noqa: BLE001 -- every failure is one line
+        if os.environ.get("CORS_TRACEBACK"):
+            raise
+        sys.exit(f"error: {one_line(err)} (CORS_TRACEBACK=1 shows where)")
+
+
+def env_switch(name: str, default: bool = False) -> bool:
+    """An on/off environment variable (CORS_NB_QUICK, ...) as a person would type it:
+    1/true/yes/on or 0/false/no/off (any case); anything else is refused."""
+    text = os.environ.get(name, "").strip().lower()
+    if not text:
+        return default
+    if text in ("1", "true", "yes", "on"):
+        return True
+    if text in ("0", "false", "no", "off"):
+        return False
+    raise ValueError(f"{name}={os.environ[name]!r}: use 1/true/yes/on or 0/false/no/off")
+
+
+def quiet_broken_pipe():
+    """stdout closed by its reader (| head): end quietly, exit 1."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, sys.stdout.fileno())
+    sys.exit(1)

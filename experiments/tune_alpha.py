@@ -20,7 +20,6 @@ Writes results/alpha_tuning.csv (one row per iteration) unless --csv says otherw
 """
 import argparse
 import concurrent.futures
-import csv
 import dataclasses
 import sys
 import time
@@ -104,14 +103,14 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--init", required=True, help="policy.pt to start from (e.g. a DHC policy)")
-    p.add_argument("--alpha", type=float, default=0.0, help="starting alpha [0]")
+    p.add_argument("--alpha", type=evaluate.number(0, 1), default=0.0, help="starting alpha [0]")
     p.add_argument("--iterations", type=evaluate.at_least(1), default=4)
     p.add_argument("--updates", type=evaluate.at_least(1), default=100,
                    help="learner updates per fine-tune [100]")
-    p.add_argument("--eps", type=float, default=0.05, help="u is drawn from [-eps, eps] [0.05]")
-    p.add_argument("--step", type=float, default=0.01, help="alpha += step * dJ/dalpha [0.01]")
-    p.add_argument("--max-move", type=float, default=0.05, help="cap on one move of alpha")
-    p.add_argument("--tol", type=float, default=0.002, help="stop when alpha moves less")
+    p.add_argument("--eps", type=evaluate.number(0, 1), default=0.05, help="u is drawn from [-eps, eps] [0.05]")
+    p.add_argument("--step", type=evaluate.number(0), default=0.01, help="alpha += step * dJ/dalpha [0.01]")
+    p.add_argument("--max-move", type=evaluate.number(0, 1), default=0.05, help="cap on one move of alpha")
+    p.add_argument("--tol", type=evaluate.number(0), default=0.002, help="stop when alpha moves less")
     p.add_argument("--seed", type=evaluate.at_least(0), default=0)
     p.add_argument("--workers", type=evaluate.at_least(1), default=2)
     p.add_argument("--out", default="runs/tune_alpha", help="folder of the fine-tuning runs")
@@ -120,15 +119,12 @@ def main(argv=None):
     try:
         if Path(args.out).exists():
             raise ValueError(f"--out {args.out} exists; choose a new folder")
+        model.check_output(args.csv, [args.init], "--csv")     # before an hour of fine-tuning
         rows = tune(args.init, args.alpha, args.iterations, args.updates, args.eps, args.step,
                     args.max_move, args.tol, args.seed, args.out, args.workers)
     except (ValueError, OSError) as err:
         sys.exit(f"error: {err}")
-    Path(args.csv).parent.mkdir(parents=True, exist_ok=True)
-    with open(args.csv, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=FIELDS)
-        w.writeheader()
-        w.writerows(rows)
+    model.write_csv_atomic(args.csv, FIELDS, rows, [args.init], "--csv")
     print(f"{args.csv}: alpha {rows[0]['alpha']} -> {rows[-1]['next_alpha']} "
           f"in {len(rows)} iterations")
 

@@ -475,3 +475,149 @@ def test_a_run_folder_in_use_is_refused(files, tmp_path):
     T.resume(run, updates=3, progress=False, echo=lambda s: None)
     assert evaluate.read_log(run / "log.csv")["update"].tolist() == [2, 3]
     assert not (run / ".lock").exists()
+
+
+# ---------------------------------------------------------------- issue 25: locks, writes, lines
+
+def test_every_kind_of_lock_file(tmp_path):
+    import os
+    run = tmp_path / "run"
+    run.mkdir()
+    for content, message in (("", "does not hold a process id"),
+                             ("99999999999999999999", "does not hold a process id"),
+                             ("12 34", "does not hold a process id"),
+                             (str(os.getpid()), "in use by another process")):
+        (run / ".lock").write_text(content)
+        with pytest.raises(ValueError, match=message):
+            with model.run_lock(run):
+                pass
+        assert (run / ".lock").read_text() == content          # refused: left as it was
+    (run / ".lock").unlink()
+    with model.run_lock(run):
+        with model.run_lock(run):                               # this process again: nested
+            assert (run / ".lock").read_text() == str(os.getpid())
+        assert (run / ".lock").exists()
+    assert sorted(p.name for p in run.iterdir()) == []          # released, nothing left
+    with model.run_lock(tmp_path / "new"):
+        pass
+    assert not (tmp_path / "new").exists()                      # created here, left empty
+
+
+def test_experiments_never_clear_a_live_run(tmp_path):
+    import os
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "log.csv").write_text("update\n1\n")
+    (run / ".lock").write_text(str(os.getpid()))
+    with pytest.raises(ValueError, match="in use by another process"):
+        model.clear_run_dir(run)
+    assert (run / "log.csv").is_file()
+    (run / ".lock").unlink()
+    (run / "sub").mkdir()
+    model.clear_run_dir(run)
+    assert run.is_dir() and not any(run.iterdir())
+
+
+def test_runs_without_out_never_share_a_folder(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    cfg = T.make_config("smoke")
+    folders = {T.new_run_dir(cfg) for _ in range(3)}
+    assert len(folders) == 3 and all(f.is_dir() for f in folders)
+
+
+def test_a_finished_run_is_never_shortened(files, tmp_path):
+    run = tmp_path / "run"
+    shutil.copytree(files / "run", run)
+    before = {p.name: p.read_bytes() for p in run.iterdir() if p.is_file()}
+    with pytest.raises(ValueError, match="extended, never shortened"):
+        T.resume(run, updates=1, progress=False, echo=lambda s: None)
+    assert before == {p.name: p.read_bytes() for p in run.iterdir() if p.is_file()}
+
+
+def test_on_off_switches_as_a_person_types_them(monkeypatch):
+    from experiments.runner import env_switch
+    for text, value in (("1", True), ("true", True), ("YES", True), ("on", True),
+                        ("0", False), ("false", False), ("No", False), ("", False)):
+        monkeypatch.setenv("CORS_NB_QUICK", text)
+        assert env_switch("CORS_NB_QUICK") is value, text
+    monkeypatch.setenv("CORS_NB_QUICK", "quick")
+    with pytest.raises(ValueError, match="CORS_NB_QUICK='quick'"):
+        env_switch("CORS_NB_QUICK")
+
+
+def test_instance_files_are_written_atomically(tmp_path, monkeypatch):
+    maps, starts, goals = E.generate_instances(8, 2, 3, 0.2, seed=0)
+    path = tmp_path / "set.npz"
+    E.save_instances(path, maps, starts, goals)
+    good = path.read_bytes()
+
+    def killed(*args, **kwargs):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(np, "savez_compressed", killed)
+    with pytest.raises(KeyboardInterrupt):
+        E.save_instances(path, maps, starts, goals)
+    assert path.read_bytes() == good and sorted(p.name for p in tmp_path.iterdir()) == ["set.npz"]
+
+
+def _entry(module: str):
+    import importlib
+    return importlib.import_module(module).main
+
+
+OTHERS = [  # (module, argv, message): every entry point's one-line refusal
+    ("env", ["testsets", "--out", ""], "--out must name a folder"),
+    ("env", ["picture", "--out", " "], "--out must name a file"),
+    ("benchmarks.env_speed", ["--episodes", "0"], "--episodes: must be an integer >= 1"),
+    ("benchmarks.env_speed", ["--steps", "-3"], "--steps: must be an integer >= 1"),
+    ("benchmarks.train_speed", ["--reps", "0"], "--reps: must be an integer >= 1"),
+    ("benchmarks.train_speed", ["--threads", "0"], "--threads: must be an integer >= 1"),
+    ("benchmarks.eval_threads", ["--limit", "0"], "--limit: must be an integer >= 1"),
+    ("experiments.prior_agreement", ["x.pt", "--instances", "0"],
+     "--instances: must be an integer >= 1"),
+    ("experiments.tune_alpha", ["--init", "x.pt", "--max-move", "nan"],
+     "--max-move: must be a finite number >= 0 and <= 1"),
+]
+
+
+@pytest.mark.parametrize("module, argv, message", OTHERS,
+                         ids=[f"{m}: {' '.join(a) or repr(a)}" for m, a, _ in OTHERS])
+def test_other_entry_points_refuse_with_one_line(module, argv, message, capsys):
+    line, out = cli(_entry(module), argv, capsys)
+    assert re.search(message, line), line
+    assert out == ""
+
+
+def test_compare_without_results_writes_nothing(tmp_path, monkeypatch):
+    from experiments import cors_vs_dhc
+    monkeypatch.setattr(cors_vs_dhc, "RESULTS", tmp_path / "none")
+    monkeypatch.setattr(cors_vs_dhc, "ROOT", tmp_path)
+    with pytest.raises(ValueError, match="no per-seed results"):
+        cors_vs_dhc.compare()
+    assert not (tmp_path / "results").exists()
+
+
+def test_closed_stdout_and_ctrl_c_end_with_one_line(files, tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+    from conftest import ROOT
+    reader = subprocess.Popen(f"{sys.executable} evaluate.py --policy greedy --limit 2 | head -1",
+                              shell=True, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True)
+    out, err = reader.communicate(timeout=120)
+    assert len(out.splitlines()) == 1 and "Traceback" not in err and "BrokenPipe" not in err
+    run = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "train.py", "--preset", "smoke", "--updates", "400",
+                             "--out", str(run), "--no-progress"], cwd=ROOT,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 240
+    while not (run / "checkpoint.pt").exists() and time.time() < deadline:
+        time.sleep(0.2)
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGINT)
+    err = proc.communicate(timeout=180)[1]
+    assert proc.returncode == 1, err
+    assert err.strip().splitlines() == [err.strip()]
+    assert f"continue with: python train.py --resume {run}" in err
+    assert not (run / ".lock").exists()

@@ -88,3 +88,64 @@ def test_comm_neighbours_batched_and_ties():
     pos = np.array([[[1, 1], [0, 1], [1, 0], [2, 1]]])   # three at distance 1 from agent 0
     near = M.comm_neighbours(pos)
     assert near.shape == (1, 4, 2) and near[0, 0].tolist() == [1, 2]   # ties by index
+
+
+def test_precision_is_chosen_at_run_time_not_by_the_file(tmp_path):
+    assert M.resolve_precision("float32") == "float32"
+    assert M.resolve_precision("bf16") == "bf16"
+    assert M.resolve_precision("auto") == ("bf16" if M.native_bf16("cpu") else "float32")
+    with pytest.raises(ValueError, match="precision must be one of"):
+        M.resolve_precision("fp8")
+    # a policy file of the older format says bf16_encoder=True: it is read, not obeyed
+    net = M.Network(M.ModelConfig(channels=8, hidden=16))
+    state = M.policy_state(net, {}, {})
+    state["model_config"]["bf16_encoder"] = True
+    torch.save(state, tmp_path / "old.pt")
+    loaded, _ = M.load_policy(tmp_path / "old.pt", check_config=lambda c: None,
+                              precision="float32")
+    assert loaded.precision == "float32" and loaded.config == net.config
+    loaded, _ = M.load_policy(tmp_path / "old.pt", check_config=lambda c: None, precision="bf16")
+    assert loaded.precision == "bf16"
+
+
+def test_bf16_encoder_stays_close_to_float32():
+    torch.manual_seed(0)
+    net = M.Network(M.ModelConfig(channels=8, hidden=16)).eval()
+    obs = (torch.rand(20, 6, 9, 9) < 0.3).float()
+    with torch.no_grad():
+        exact = net.encode(obs)
+        rough = net.set_precision("bf16").encode(obs)
+    assert rough.dtype == torch.float32
+    torch.testing.assert_close(rough, exact, rtol=0.05, atol=0.05)
+
+
+def test_padding_is_not_encoded_and_changes_nothing_real():
+    torch.manual_seed(0)
+    net = M.Network(M.ModelConfig(channels=8, hidden=16)).eval()
+    obs = (torch.rand(4, 3, 6, 9, 9) < 0.3).float()
+    valid = torch.tensor([[True, True, False], [True, True, True],
+                          [False, True, True], [False, True, False]])
+    comm = torch.full((4, 3, 2), -1)
+    h0 = torch.randn(3, 16) * 0.1
+    with torch.no_grad():
+        q_skip, h_skip = net.sequence(obs, h0, comm, valid)
+        latent = net.encode(obs.flatten(0, 1), valid.flatten()).view(4, 3, -1)
+    assert (latent[~valid] == 0).all()
+    with torch.no_grad():      # the same, encoding every step (padding included)
+        full = net.encode(obs.flatten(0, 1)).view(4, 3, -1)
+    torch.testing.assert_close(latent[valid], full[valid])
+    hidden, qs = h0, []
+    with torch.no_grad():
+        for t in range(4):
+            q, h = net.core(full[t], hidden, comm[t])
+            hidden = torch.where(valid[t, :, None], h, hidden)
+            qs.append(q)
+    torch.testing.assert_close(q_skip[valid], torch.stack(qs)[valid])
+    torch.testing.assert_close(h_skip, hidden)
+
+
+def test_a_sequence_of_no_steps_returns_the_hidden_state():
+    net = M.Network(M.ModelConfig(channels=8, hidden=16))
+    h0 = torch.randn(3, 16)
+    q, h = net.sequence(torch.zeros(0, 3, 6, 9, 9), h0, torch.full((0, 3, 2), -1))
+    assert q.shape == (0, 3, 5) and torch.equal(h, h0)

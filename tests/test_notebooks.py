@@ -2,8 +2,14 @@
 CORS_NB_QUICK=1), in memory, and prints the numbers
 it is about: Table II and the Appendix B-C returns in 01, the fresh-twin
 loss gaps read from results/fig4 in 02, the CoRS-vs-DHC table from results/
-in 03. Nothing is written into the repository (checked with git status)."""
+in 03. Nothing is written into the repository (checked with git status).
+
+The notebooks are stored executed, so a reader sees every table and figure
+without running anything; the fresh execution must print what is stored
+(every cell of 01 and 03; in 02 the cells that the quick setting does not
+change) and draw as many figures."""
 import csv
+import re
 import subprocess
 
 import nbformat
@@ -11,6 +17,7 @@ import numpy as np
 import pytest
 from nbclient import NotebookClient
 
+import model
 from conftest import ROOT
 
 NOTEBOOKS = ["01_worked_examples.ipynb", "02_instability_and_loss.ipynb", "03_results.ipynb"]
@@ -38,23 +45,62 @@ def outputs():
             errors = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])
                       if o.get("output_type") == "error"]
             assert not errors, errors
-            text = []
-            for c in nb.cells:
-                for o in c.get("outputs", []) if c.cell_type == "code" else []:
-                    if o.get("output_type") == "stream":
-                        text.append(o["text"])
-                    elif "text/plain" in o.get("data", {}):
-                        text.append(o["data"]["text/plain"])
-            cache[name] = "\n".join(text)
-        return cache[name]
+            cache[name] = nb
+        return "\n".join("\n".join(texts) for texts, _ in cell_outputs(cache[name], False))
 
+    run.notebooks = cache
     return run
+
+
+def cell_outputs(nb, drop_timing: bool = True) -> list:
+    """Per code cell: (its printed lines, its figure count). With `drop_timing`,
+    lines that report a run time are left out: they differ from run to run."""
+    cells = []
+    for c in nb.cells:
+        if c.cell_type != "code":
+            continue
+        texts, figures = [], 0
+        for o in c.get("outputs", []):
+            if o.get("output_type") == "stream" and o.get("name") == "stdout":
+                texts.append(o["text"])
+            elif "image/png" in o.get("data", {}):
+                figures += 1
+            elif "text/plain" in o.get("data", {}) and "<Figure" not in o["data"]["text/plain"]:
+                texts.append(o["data"]["text/plain"])
+        kept = [line for line in "\n".join(texts).splitlines() if line.strip()]  # chunking
+        cells.append(([line for line in kept if not (drop_timing and TIMING.search(line))],
+                      figures))
+    return cells
+
+
+QUICK_NAMES = re.compile(r"\b(QUICK|STATES|SAMPLES|RUN_LIVE|LIVE_UPDATES|started)\b")
+TIMING = re.compile(r"run time|live run|\d+(\.\d+)? ?s\b.*(wall|elapsed)|\[\d+ s\]")
+
+
+@pytest.mark.parametrize("name, cells", [(NOTEBOOKS[0], None), (NOTEBOOKS[1], "quick-proof"),
+                                         (NOTEBOOKS[2], None)])
+def test_stored_outputs_are_what_the_code_prints(name, cells, outputs):
+    outputs(name)
+    fresh = cell_outputs(outputs.notebooks[name])
+    stored = cell_outputs(nbformat.read(ROOT / "notebooks" / name, as_version=4))
+    assert len(fresh) == len(stored)
+    assert sum(f for _, f in stored) > 0, f"{name} is stored without its figures"
+    code = [c.source for c in nbformat.read(ROOT / "notebooks" / name, as_version=4).cells
+            if c.cell_type == "code"]
+    for k, ((text, figures), (text0, figures0)) in enumerate(zip(fresh, stored)):
+        if cells == "quick-proof":
+            if QUICK_NAMES.search(code[k]):
+                continue               # 02's quick setting changes these cells' numbers ...
+            text, text0 = ([line for line in t if "estimate" not in line] for t in (text, text0))
+            # ... and part 1's estimate, which later cells quote
+        assert text == text0, f"{name} cell {k}: printed output differs from the stored one"
+        assert figures == figures0, f"{name} cell {k}: {figures} figures, {figures0} stored"
 
 
 @pytest.fixture(autouse=True)
 def quick(monkeypatch):
     monkeypatch.setenv("CORS_NB_QUICK", "1")
-    monkeypatch.setenv("MPLBACKEND", "Agg")
+    monkeypatch.delenv("MPLBACKEND", raising=False)     # the kernel's inline figures, as stored
 
 
 def test_01_prints_the_papers_worked_numbers(outputs):
@@ -103,4 +149,7 @@ def test_03_prints_the_results_tables(outputs):
     assert f"| DHC | 0 | {100 * float(dhc['success']):.0f} [" in text
     assert "| 4 | +17.8 +- 13.8; 2 vs 10 |" in text          # the paired row the docs quote
     assert "DHC       steps 256, solved False" in text        # the GIF's instance: DHC gridlocks ...
-    assert "CoRS-DHC  steps 83, solved True" in text          # ... CoRS-DHC solves it
+    # ... CoRS-DHC solves it: 83 steps with the bf16 encoder it was trained with (the GIF),
+    # 81 under float32 (a CPU without native bf16; docs/differences.md 30)
+    steps = 83 if model.resolve_precision("auto") == "bf16" else 81
+    assert f"CoRS-DHC  steps {steps}, solved True" in text

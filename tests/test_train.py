@@ -404,3 +404,33 @@ def test_pibt_equals_marks_its_move_and_every_move_as_short():
     env = E.GridEnv(np.zeros((3, 3), bool), [[0, 0]], [[0, 0]])     # on its goal: stay only
     planner = planners.PIBT(env)
     assert planner.equals(planner()).tolist() == [0b00001]
+
+
+def test_acting_beside_the_learner_gives_the_same_run(tmp_path):
+    # the second thread changes when acting happens, never what it sees
+    cfg = tiny(updates=6, prior="pibt", demo_envs=1)
+    runs = [T.train(dataclasses.replace(cfg, overlap=o), out=tmp_path / str(o), progress=False,
+                    echo=lambda s: None)["out"] for o in (True, False)]
+    a, b = (evaluate.read_log(r / "log.csv") for r in runs)
+    for k in sorted(set(a) - {"wall_s", "updates_per_s", "env_steps_per_s", "val_s"}):
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    wa, wb = (model.load_policy(r / "policy.pt")[0].state_dict() for r in runs)
+    assert all(torch.equal(wa[k], wb[k]) for k in wa)
+
+
+def test_no_burn_in_trains(tmp_path):
+    cfg = tiny(updates=2, burn_in=0, eval_every=0)
+    assert T.train(cfg, out=tmp_path, progress=False, echo=lambda s: None)["updates"] == 2
+
+
+def test_an_instances_draws_do_not_depend_on_its_neighbours():
+    # the stall escape and epsilon draw from one stream per instance: instance k's
+    # result is the same alone, in a batch, or after other instances (--limit)
+    maps, starts, goals = E.generate_instances(12, 6, 6, 0.3, seed=5)
+    envs = lambda lo, hi: evaluate.make_envs(maps[lo:hi], starts[lo:hi], goals[lo:hi], 40)  # noqa
+    for kw in (dict(escape=2), dict(epsilon=0.2)):
+        whole = evaluate.run_envs(envs(0, 6), "greedy", seed=3, **kw)
+        part = evaluate.run_envs(envs(0, 3), "greedy", seed=3, **kw)
+        assert whole.steps[:3].tolist() == part.steps[:3].tolist(), kw
+        other = evaluate.run_envs(envs(0, 6), "greedy", seed=4, **kw)
+        assert whole.steps.tolist() != other.steps.tolist(), kw
