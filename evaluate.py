@@ -37,7 +37,7 @@ from tqdm import tqdm
 import env
 import planners
 from model import (PRECISIONS, Network, check_output, comm_neighbours, load_policy, one_line,
-                   replace_atomic, write_csv_atomic, write_text_atomic)
+                   quiet_broken_pipe, replace_atomic, write_csv_atomic, write_text_atomic)
 
 ROOT = Path(__file__).resolve().parent
 DEFAULT_CHECKPOINT = ROOT / "checkpoints" / "cpu_max.pt"
@@ -463,9 +463,8 @@ def number(low: float = -math.inf, high: float = math.inf):
 def main(argv=None):
     try:
         _main(argv)
-    except BrokenPipeError:                 # | head: the reader has gone; end quietly
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        sys.exit(1)
+    except BrokenPipeError:                 # | head: the reader has gone
+        quiet_broken_pipe()
     except KeyboardInterrupt:
         sys.exit("interrupted")
 

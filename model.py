@@ -27,6 +27,7 @@ import os
 import pickle
 import re
 import shutil
+import sys
 import warnings
 from pathlib import Path
 
@@ -320,6 +321,13 @@ def copy_atomic(source, path):
     replace_atomic(path, lambda tmp: shutil.copyfile(source, tmp), [source])
 
 
+def quiet_broken_pipe():
+    """stdout closed by its reader (`| head`): end quietly with exit 1 (stdout pointed at
+    /dev/null first, so the interpreter's last flush raises nothing)."""
+    os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    sys.exit(1)
+
+
 def one_line(err: Exception, limit: int = 240) -> str:
     text = " ".join(str(err).split()) or type(err).__name__
     return text if len(text) <= limit else text[:limit - 3] + "..."
@@ -384,7 +392,7 @@ def run_lock(out):
     refused (one lock for every run folder: train.train, its command line and
     the experiments that replace folders all take it). A lock left by a process
     that no longer exists is taken over; a lock this process already holds is
-    entered again (train.train inside train.main). Creates the folder, and
+    entered again (a caller that holds it around train.train). Creates the folder, and
     removes it again when it is left empty (a refused run). None: no lock."""
     if out is None:
         yield

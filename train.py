@@ -783,8 +783,7 @@ def resume(run_dir, updates: int | None = None, progress: bool = True, echo=None
                          "can be extended, never shortened")
     if updates is not None:
         cfg = dataclasses.replace(cfg, updates=updates)
-    with run_lock(out):
-        return train(cfg, out, progress=progress, echo=echo, _state=state)
+    return train(cfg, out, progress=progress, echo=echo, _state=state)     # takes the lock
 
 
 def train(cfg: Config | None = None, out=None, progress: bool = True, echo=None,
@@ -991,8 +990,7 @@ def main(argv=None):
         else:
             cfg = make_config(args.preset or "cpu", **overrides)
             check_new_run_dir(args.out)           # None: a new timestamped folder
-            with run_lock(args.out):              # creates --out; removed again if left empty
-                result = train(cfg, out=args.out, progress=not args.no_progress)
+            result = train(cfg, out=args.out, progress=not args.no_progress)  # takes the lock
     except KeyboardInterrupt:
         for thread in threading.enumerate():      # the actors finish their round first
             if thread is not threading.main_thread():

@@ -8,7 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from model import clear_run_dir, one_line, replace_atomic
+from model import clear_run_dir, one_line, quiet_broken_pipe, replace_atomic
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "results"
@@ -59,10 +59,3 @@ def env_switch(name: str, default: bool = False) -> bool:
     if text in ("0", "false", "no", "off"):
         return False
     raise ValueError(f"{name}={os.environ[name]!r}: use 1/true/yes/on or 0/false/no/off")
-
-
-def quiet_broken_pipe():
-    """stdout closed by its reader (| head): end quietly, exit 1."""
-    devnull = os.open(os.devnull, os.O_WRONLY)
-    os.dup2(devnull, sys.stdout.fileno())
-    sys.exit(1)
