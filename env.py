@@ -9,7 +9,7 @@ by side (a batch, an instance file), n agents, H x W grid, r observation
 radius, V = 2r + 1 view size.
 
     python env.py testsets     # regenerate testsets/*.npz from their seeds
-    python env.py picture      # docs/state.png, the README's picture
+    python env.py picture      # docs/state.png, docs/design.md's picture
 """
 from __future__ import annotations
 
@@ -541,6 +541,21 @@ def load_instances(path):
             raise ValueError(f"{path}: instance file lacks {sorted(missing)}")
         maps, starts, goals = (_read_npz_array(data, k, path) for k in ("maps", "starts", "goals"))
     return _check_instances(maps, starts, goals, str(path))
+
+
+def instance_files(path) -> list:
+    """[(name, maps, starts, goals)] of one .npz instance file, or of every
+    .npz in a folder (by name; `name` is the file's stem)."""
+    path = Path(path)
+    if path.is_dir():
+        files = sorted(p for p in path.glob("*.npz") if not p.name.endswith(".tmp.npz"))
+        if not files:
+            raise ValueError(f"{path}: a folder with no .npz instance files")
+    elif path.is_file():
+        files = [path]
+    else:
+        raise FileNotFoundError(f"{path}: no such instance file or folder")
+    return [(f.stem, *load_instances(f)) for f in files]
 
 
 def _read_npz_array(data, name: str, path) -> np.ndarray:

@@ -221,13 +221,24 @@ class Validation:
     curve that chooses recipes. Test sets are never used for that."""
 
     def __init__(self, cfg):
-        """`cfg`: a train.Config (its val_size, val_agents, val_instances, val_seed)."""
-        self.max_steps = env.step_limit(cfg.val_size)
-        self.sets = {n: env.generate_instances(cfg.val_size, n, cfg.val_instances,
-                                               env.TESTSET_DENSITY, cfg.val_seed)
-                     for n in cfg.val_agents}
-        self.envs = {n: make_envs(*instances, self.max_steps)   # BFS maps once
-                     for n, instances in self.sets.items()}
+        """`cfg`: a train.Config (its val_size, val_agents, val_instances, val_seed, val_steps), or
+        with cfg.val_files, the instances of those files: one curve per file, named by it."""
+        limit = lambda size: cfg.val_steps or env.step_limit(size)  # noqa: E731
+        self.max_steps = limit(cfg.val_size)
+        if cfg.val_files:
+            self.sets = {name: (maps, starts, goals) for name, maps, starts, goals
+                         in env.instance_files(cfg.val_files)}
+            bad = [name for name in self.sets if name.isdigit() or not name.isidentifier()]
+            if bad:
+                raise ValueError(f"--val-files: {bad[0]!r} cannot name a log column: a file's "
+                                 "name must be letters, digits and _, not all digits")
+        else:
+            self.sets = {n: env.generate_instances(cfg.val_size, n, cfg.val_instances,
+                                                   env.TESTSET_DENSITY, cfg.val_seed)
+                         for n in cfg.val_agents}
+        self.envs = {key: make_envs(*instances, limit(instances[0].shape[1]),
+                                    where=str(key))                # BFS maps once
+                     for key, instances in self.sets.items()}
 
     def columns(self) -> list:
         return [f"val{n}_{k}" for n in self.sets for k in ("success", "steps")]
@@ -242,13 +253,20 @@ class Validation:
             result = run_envs(envs, net)
             row[f"val{n}_success"] = result.solved.mean()
             row[f"val{n}_steps"] = result.steps.mean()
-            row[f"val{n}_return"] = result.team_return.mean() / n
+            row[f"val{n}_return"] = result.team_return.mean() / envs[0].num_agents
         return row
 
 
 def validation_agents(names) -> list:
-    """The agent counts n of the val<n>_success columns among `names`."""
-    return [int(k[3:-8]) for k in names if k.startswith("val") and k.endswith("_success")]
+    """The keys of the val<key>_success columns among `names`: agent counts
+    (ints), or the names of --val-files instance files."""
+    keys = [k[3:-8] for k in names if k.startswith("val") and k.endswith("_success")]
+    return [int(k) if k.isdigit() else k for k in keys]
+
+
+def validation_label(key) -> str:
+    """How a validation curve is called: '4 agents', or its instance file's name."""
+    return f"{key} agents" if isinstance(key, int) else str(key)
 
 
 # ============================================================== the run log (log.csv)
@@ -289,7 +307,8 @@ class Log:
         val = validation_agents(k for k in self.columns if k in row)
         if val:
             echo(" " * 8 + "validation, greedy policy: " + "  ".join(
-                f"{n} agents {row[f'val{n}_success']:.2f} ({row[f'val{n}_steps']:.0f} steps)"
+                f"{validation_label(n)} {row[f'val{n}_success']:.2f} "
+                f"({row[f'val{n}_steps']:.0f} steps)"
                 for n in val) + f"  [{row['val_s']:.0f} s]")
 
 
@@ -331,7 +350,7 @@ def plot_log(path, out_png=None):
     from matplotlib.figure import Figure
 
     log = read_log(path)
-    fig = Figure(figsize=(14, 3.8), layout="tight")
+    fig = Figure(figsize=(14, 4.4), layout="constrained")
     a, b, c = fig.subplots(1, 3)
     a.plot(log["update"], log["loss"], lw=1, label="total")
     if np.nansum(log.get("prior_loss", [0])) > 0:
@@ -342,13 +361,13 @@ def plot_log(path, out_png=None):
     for n in validation_agents(log):
         success = log[f"val{n}_success"]
         has = np.isfinite(success)
-        b.plot(log["update"][has], success[has], "o-", ms=3, label=f"{n} agents")
-        c.plot(log["wall_s"][has] / 60, success[has], "o-", ms=3, label=f"{n} agents")
+        b.plot(log["update"][has], success[has], "o-", ms=3, label=validation_label(n))
+        c.plot(log["wall_s"][has] / 60, success[has], "o-", ms=3, label=validation_label(n))
     b.set(xlabel="update", ylabel="success", ylim=(-0.02, 1.02),
           title="validation success (greedy policy)")
     c.set(xlabel="wall time (min)", ylabel="success", ylim=(-0.02, 1.02),
           title="validation success against time")
-    b.legend(fontsize=8)
+    fig.legend(*b.get_legend_handles_labels(), loc="outside lower center", ncol=6, fontsize=8)
     if out_png is not None:
         replace_atomic(out_png, lambda tmp: fig.savefig(tmp, format="png", dpi=110))
     return fig

@@ -33,7 +33,7 @@ from tqdm import tqdm
 import cors
 import evaluate
 import planners
-from env import CONFLICT_RULES, GridEnv, Rewards, _is_real, random_instance
+from env import CONFLICT_RULES, GridEnv, Rewards, _is_real, instance_files, random_instance
 from model import (CHECKPOINT_FORMAT, PRECISIONS, ModelConfig, Network, check_limits,
                    check_new_run_dir, comm_neighbours, load_checkpoint, load_policy, one_line,
                    policy_state, remove_stale_temporaries, reschedule, resolve_device, run_lock,
@@ -110,6 +110,10 @@ class Config:
     density: float = setting(-1.0, (lambda v: v <= 0.5, "< 0 (DHC's density) or in [0, 0.5]"),
                              "obstacle density; < 0: DHC's triangular(0, .33, .5)")
     episode_steps: int = setting(256, ge(1))
+    train_files: str = setting("", ANY, "instead of random maps: a .npz instance file or a folder "
+                               "of them; each episode draws a file, then one of its instances, "
+                               "from its own stream (seed, 2): every arm of a seed sees the same "
+                               "instances (needs --no-curriculum)")
     # -- actors
     num_envs: int = setting(16, ge(1), "environments in lock-step; env k explores with "
                             "0.4^(1 + 7k/(K-1))")
@@ -153,6 +157,10 @@ class Config:
     val_size: int = setting(40, ge(2))
     val_instances: int = setting(50, ge(1))
     val_seed: int = setting(777, ge(0), "never the test sets' seed")
+    val_steps: int = setting(0, ge(0), "validation's episode limit; 0: the test protocol's "
+                             "(256 up to 40x40, 386 on 80x80)")
+    val_files: str = setting("", ANY, "instead of --val-size/--val-agents: validate on the "
+                             "instances of this .npz file or folder of them, one curve per file")
     # -- run
     log_every: int = setting(50, ge(1))
     checkpoint_every: int = setting(500, ge(1))
@@ -200,6 +208,10 @@ class Config:
             (self.learning_starts > self.buffer_agent_steps,
              f"--learning-starts {self.learning_starts} is more than the buffer holds "
              f"(--buffer-agent-steps {self.buffer_agent_steps}): training would never start"),
+            (self.train_files and self.curriculum,
+             f"--train-files {self.train_files} is a fixed mixture: it needs --no-curriculum"),
+            (self.train_files and self.crowd_agents,
+             "--crowd-agents adds random maps: it does not go with --train-files"),
             (self.demo_envs and (self.prior == "none" or self.demo_envs >= self.num_envs),
              f"--demo-envs {self.demo_envs} needs a --prior to follow and fewer than "
              f"--num-envs ({self.num_envs}) environments"),
@@ -253,10 +265,13 @@ class Curriculum:
     uniformly drawn unlocked one; a setting at >= unlock_success over its last
     unlock_window episodes unlocks (agents + 1, size) and (agents, size + 5)."""
 
-    def __init__(self, cfg: Config):
+    def __init__(self, cfg: Config, pool: list | None = None):
+        """`pool`: the --train-files instances; their (agents, file name) are the settings."""
         self.cfg = cfg
         self.unlocked = [(cfg.start_agents, cfg.start_size)]
-        if not cfg.curriculum:
+        if pool:
+            self.unlocked = [(s.shape[1], name) for name, _, s, _ in pool]
+        elif not cfg.curriculum:
             self.unlocked = [(n, size) for n in range(cfg.start_agents, cfg.max_agents + 1)
                              for size in range(cfg.start_size, cfg.max_size + 1, cfg.size_step)]
             self.unlocked += [(int(n), cfg.max_size) for n in cfg.crowd_agents]
@@ -443,11 +458,14 @@ class Actors:
     """`num_envs` environments stepped together, one batched forward for all
     their agents; finished episodes go to the replay."""
 
-    def __init__(self, cfg: Config, net: Network, curriculum: Curriculum, rng: np.random.Generator):
+    def __init__(self, cfg: Config, net: Network, curriculum: Curriculum, rng: np.random.Generator,
+                 pool: list | None = None):
         self.cfg, self.net, self.curriculum, self.rng = cfg, net, curriculum, rng
         self.eps = epsilons(cfg.num_envs)
         self.rewards = Rewards()
         self.expert_rng = np.random.default_rng([cfg.seed, 7])    # PIBT's ties, if random
+        self.pool = pool                  # --train-files: (name, maps, starts, goals) each
+        self.instance_rng = np.random.default_rng([cfg.seed, 2])  # draws from the pool only
         self.slots = [self._new_episode() for _ in range(cfg.num_envs)]
 
     def planner(self, grid_env: GridEnv):
@@ -455,10 +473,16 @@ class Actors:
         return planners.PIBT(grid_env, ties) if self.cfg.prior == "pibt" else None
 
     def _new_episode(self) -> dict:
-        setting = self.curriculum.sample(self.rng)
-        n, size = setting
-        density = None if self.cfg.density < 0 else self.cfg.density
-        env = self.make_env(*random_instance(self.rng, size, n, density))
+        if self.pool:                     # a file, then one of its instances: maps weigh alike
+            name, maps, starts, goals = self.pool[self.instance_rng.integers(len(self.pool))]
+            k = self.instance_rng.integers(len(maps))
+            setting = n, _ = (starts.shape[1], name)
+            env = self.make_env(maps[k], starts[k], goals[k])
+        else:
+            setting = self.curriculum.sample(self.rng)
+            n, size = setting
+            density = None if self.cfg.density < 0 else self.cfg.density
+            env = self.make_env(*random_instance(self.rng, size, n, density))
         obs, _ = env.reset()
         return dict(env=env, setting=setting, obs=obs, hidden=self.net.initial_hidden(n),
                     planner=self.planner(env.env), record=collections.defaultdict(list),
@@ -534,13 +558,16 @@ class Actors:
                               still=s["still"],
                               planner=None if planner is None else (planner.priority, planner.t)))
         return {"slots": slots, "expert_rng": self.expert_rng.bit_generator.state,
-                "rng": self.rng.bit_generator.state}
+                "rng": self.rng.bit_generator.state,
+                "instance_rng": self.instance_rng.bit_generator.state}
 
     def load_state_dict(self, state: dict):
         self.slots = []
         self.expert_rng.bit_generator.state = state["expert_rng"]
         if "rng" in state:                  # checkpoints before the actors had their own
             self.rng.bit_generator.state = state["rng"]
+        if "instance_rng" in state:         # ... and before --train-files
+            self.instance_rng.bit_generator.state = state["instance_rng"]
         for s in state["slots"]:
             env = self.make_env(s["obstacles"], s["starts"], s["goals"])
             env.env.positions, env.env.t = np.array(s["positions"]), s["t"]
@@ -736,6 +763,19 @@ def initial_network(cfg: Config, device, init: bool = True) -> Network:
     return net
 
 
+def training_pool(path) -> list:
+    """The --train-files instances, each checked as an environment would be
+    (obstacles, duplicate or unreachable starts and goals) before any work."""
+    pool = instance_files(path)
+    for name, maps, starts, goals in pool:
+        for k in range(len(maps)):
+            try:
+                GridEnv(maps[k], starts[k], goals[k])
+            except ValueError as err:
+                raise ValueError(f"--train-files: {name} instance {k}: {err}") from None
+    return pool
+
+
 # ============================================================== the loop
 
 LAST_CHECKPOINT: dict = {}
@@ -798,7 +838,8 @@ def train(cfg: Config | None = None, out=None, progress: bool = True, echo=None,
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     net = initial_network(cfg, device, init=state is None).set_precision(cfg.precision)
-    learner, replay, curriculum = Learner(cfg, net, device), Replay(cfg), Curriculum(cfg)
+    pool = training_pool(cfg.train_files) if cfg.train_files else None
+    learner, replay, curriculum = Learner(cfg, net, device), Replay(cfg), Curriculum(cfg, pool)
     counters = dict(env_steps=0, agent_steps=0, episodes=0, wall_s=0.0)
     try:
         if state is not None:
@@ -810,7 +851,7 @@ def train(cfg: Config | None = None, out=None, progress: bool = True, echo=None,
         actor_net = Network(net.config).to(device).set_precision(cfg.precision)
         actor_net.load_state_dict(net.state_dict())
         actor_net.requires_grad_(False)
-        actors = Actors(cfg, actor_net, curriculum, np.random.default_rng([cfg.seed, 1]))
+        actors = Actors(cfg, actor_net, curriculum, np.random.default_rng([cfg.seed, 1]), pool)
         if state is not None:
             actors.load_state_dict(state["actors"])         # after the fresh slots drew
             rng.bit_generator.state = state["numpy_rng"]
@@ -907,9 +948,12 @@ def summarize(interval: dict, learner: Learner, curriculum: Curriculum, counters
     dt = max(time.perf_counter() - interval["t"], 1e-9)
     m, eps = interval["metrics"], interval["episodes"]
     mean = lambda xs: float(np.mean(xs)) if len(xs) else float("nan")  # noqa: E731
-    largest = max(curriculum.unlocked, key=lambda s: (s[1], s[0]))
-    per_setting = " ".join(f"{n}x{L}:{v:.2f}" for (n, L), v in sorted(
-        curriculum.success().items(), key=lambda kv: (kv[0][1], kv[0][0])) if not math.isnan(v))
+    largest = max(curriculum.unlocked, key=lambda s: (s[1], s[0]) if isinstance(s[1], int)
+                  else (s[0], s[1]))
+    label = lambda n, L: f"{n}x{L}" if isinstance(L, int) else f"{L}"  # noqa: E731 (a file)
+    per_setting = " ".join(f"{label(n, L)}:{v:.2f}" for (n, L), v in sorted(
+        curriculum.success().items(), key=lambda kv: (str(kv[0][1]), kv[0][0]))
+        if not math.isnan(v))
     return dict(update=learner.updates, env_steps=counters["env_steps"],
                 agent_steps=counters["agent_steps"], episodes=counters["episodes"],
                 wall_s=round(counters["wall_s"], 1),
@@ -921,7 +965,7 @@ def summarize(interval: dict, learner: Learner, curriculum: Curriculum, counters
                 raw_return=mean([e["raw_return"] for e in eps]),
                 shaped_return=mean([e["shaped_return"] for e in eps]),
                 episode_len=mean([e["steps"] for e in eps]),
-                settings=len(curriculum.unlocked), largest=f"{largest[0]}x{largest[1]}",
+                settings=len(curriculum.unlocked), largest=label(*largest),
                 setting_success=per_setting)
 
 

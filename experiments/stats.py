@@ -4,6 +4,7 @@
     wilson(k, n)             95 % Wilson score interval of a success rate k / n
     paired(a, b)             two policies on the same instances: step difference, who solved what
     mcnemar_exact(b, c)      two-sided exact McNemar p from the discordant counts
+    paired_seeds(a, b)       two arms over the same seeds: mean difference, t interval, exact p
 """
 import math
 
@@ -45,3 +46,33 @@ def paired(a: dict, b: dict) -> dict:
     only_b, only_a = int((kb & ~ka).sum()), int((ka & ~kb).sum())
     return dict(steps_diff=float(d.mean()), steps_diff_ci=float(half), only_b=only_b,
                 only_a=only_a, both=int((ka & kb).sum()), mcnemar_p=mcnemar_exact(only_b, only_a))
+
+
+T_975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306,
+         9: 2.262, 10: 2.228, 11: 2.201, 12: 2.179, 13: 2.160, 14: 2.145, 15: 2.131, 16: 2.120,
+         17: 2.110, 18: 2.101, 19: 2.093, 20: 2.086, 25: 2.060, 30: 2.042}
+"""Student's t, 97.5 % quantile, by degrees of freedom (tables)"""
+
+
+def t_975(df: int) -> float:
+    if df < 1:
+        raise ValueError(f"need at least 1 degree of freedom, got {df}")
+    below = [d for d in T_975 if d <= df]
+    return T_975[max(below)] if df <= 30 else 1.96    # a table gap: the next smaller df (wider)
+
+
+def paired_seeds(a, b) -> dict:
+    """Arm B against arm A, one number per seed for each (the same seeds, in the same
+    order): the mean difference B - A, its 95 % t interval, and the exact two-sided
+    sign-flip (permutation) p over all 2^k sign patterns of the differences."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    if a.shape != b.shape or a.ndim != 1 or len(a) < 2:
+        raise ValueError(f"paired seeds need two equal-length lists of >= 2, got {a.shape} "
+                         f"and {b.shape}")
+    d = b - a
+    k, mean = len(d), float(d.mean())
+    half = t_975(k - 1) * d.std(ddof=1) / math.sqrt(k)
+    signs = 1 - 2 * ((np.arange(2 ** k)[:, None] >> np.arange(k)) & 1)        # (2^k, k)
+    flipped = np.abs((signs * d).mean(1))
+    p = float((flipped >= abs(mean) - 1e-12).mean())
+    return dict(seeds=k, mean_diff=mean, ci_low=mean - half, ci_high=mean + half, p=p)

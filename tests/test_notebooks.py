@@ -1,8 +1,9 @@
 """Each notebook executes top to bottom (notebook 02 in its quick setting,
 CORS_NB_QUICK=1), in memory, and prints the numbers
 it is about: Table II and the Appendix B-C returns in 01, the fresh-twin
-loss gaps read from results/fig4 in 02, the CoRS-vs-DHC table from results/
-in 03. Nothing is written into the repository (checked with git status).
+loss gaps read from results/fig4 in 02, the CoRS-vs-DHC tables from results/
+in 03 (shown as Markdown; their text is compared). Nothing is written into
+the repository (checked with git status).
 
 The notebooks are stored executed, so a reader sees every table and figure
 without running anything; the fresh execution must print what is stored
@@ -20,7 +21,8 @@ from nbclient import NotebookClient
 import model
 from conftest import ROOT
 
-NOTEBOOKS = ["01_worked_examples.ipynb", "02_instability_and_loss.ipynb", "03_results.ipynb"]
+NOTEBOOKS = ["01_worked_examples.ipynb", "02_instability_and_loss.ipynb", "03_results.ipynb",
+             "04_cooperation.ipynb"]
 
 
 def git_status() -> str:
@@ -53,8 +55,9 @@ def outputs():
 
 
 def cell_outputs(nb, drop_timing: bool = True) -> list:
-    """Per code cell: (its printed lines, its figure count). With `drop_timing`,
-    lines that report a run time are left out: they differ from run to run."""
+    """Per code cell: (its printed lines and the text of its Markdown tables,
+    its figure count). With `drop_timing`, lines that report a run time are
+    left out: they differ from run to run."""
     cells = []
     for c in nb.cells:
         if c.cell_type != "code":
@@ -65,6 +68,8 @@ def cell_outputs(nb, drop_timing: bool = True) -> list:
                 texts.append(o["text"])
             elif "image/png" in o.get("data", {}):
                 figures += 1
+            elif "text/markdown" in o.get("data", {}):          # a table shown with IPython's Markdown
+                texts.append(o["data"]["text/markdown"])
             elif "text/plain" in o.get("data", {}) and "<Figure" not in o["data"]["text/plain"]:
                 texts.append(o["data"]["text/plain"])
         kept = [line for line in "\n".join(texts).splitlines() if line.strip()]  # chunking
@@ -78,7 +83,7 @@ TIMING = re.compile(r"run time|live run|\d+(\.\d+)? ?s\b.*(wall|elapsed)|\[\d+ s
 
 
 @pytest.mark.parametrize("name, cells", [(NOTEBOOKS[0], None), (NOTEBOOKS[1], "quick-proof"),
-                                         (NOTEBOOKS[2], None)])
+                                         (NOTEBOOKS[2], None), (NOTEBOOKS[3], None)])
 def test_stored_outputs_are_what_the_code_prints(name, cells, outputs):
     outputs(name)
     fresh = cell_outputs(outputs.notebooks[name])
@@ -153,3 +158,13 @@ def test_03_prints_the_results_tables(outputs):
     # 81 under float32 (a CPU without native bf16; docs/differences.md 30)
     steps = 83 if model.resolve_precision("auto") == "bf16" else 81
     assert f"CoRS-DHC  steps {steps}, solved True" in text
+
+
+def test_04_prints_the_benchmark_references(outputs):
+    before = git_status()
+    text = outputs(NOTEBOOKS[3])
+    assert git_status() == before
+    # the greedy follower deadlocks on both corridors; on bay agent 0 must give way, always
+    assert "| bay | 2 | 0.0 % | 67.5 % (26.1 steps) | 7.91 | 200 / 0 / 0 |" in text
+    assert "| pocket | 2 | 0.0 % | 85.0 % (18.5 steps) | 8.92 | 73 / 66 / 61 |" in text
+    assert "| rand12 | 6 | 8.5 % | 89.0 % (22.8 steps) | ≥ 16.20 | – |" in text

@@ -66,3 +66,22 @@ def test_best_seed_is_the_best_last_validation_over_the_multi_agent_settings(tmp
     with open(tmp_path / "max_s3_log.csv", "w", newline="") as f:      # unfinished: ignored
         csv.writer(f).writerows([["update", "val4_success", "val8_success"], [1000, 1, 1]])
     assert cors_vs_dhc.best_seed("max") == 1
+
+
+def test_paired_seeds_by_hand():
+    # differences 1, 2, 3: mean 2, sd 1, half 4.303 / sqrt(3); only the all-plus and
+    # all-minus sign patterns reach |mean| 2: p = 2 / 8
+    got = stats.paired_seeds([0, 0, 0], [1, 2, 3])
+    assert got["mean_diff"] == pytest.approx(2)
+    assert got["ci_low"] == pytest.approx(2 - 4.303 / 3 ** 0.5)
+    assert got["ci_high"] == pytest.approx(2 + 4.303 / 3 ** 0.5)
+    assert got["p"] == pytest.approx(0.25)
+    same = stats.paired_seeds([0.5, 0.7], [0.5, 0.7])
+    assert same["mean_diff"] == 0 and same["p"] == 1.0
+
+
+def test_paired_seeds_refuses_unpaired():
+    with pytest.raises(ValueError, match="equal-length"):
+        stats.paired_seeds([1, 2, 3], [1, 2])
+    with pytest.raises(ValueError, match="equal-length"):
+        stats.paired_seeds([1], [2])

@@ -434,3 +434,53 @@ def test_an_instances_draws_do_not_depend_on_its_neighbours():
         assert whole.steps[:3].tolist() == part.steps[:3].tolist(), kw
         other = evaluate.run_envs(envs(0, 6), "greedy", seed=4, **kw)
         assert whole.steps.tolist() != other.steps.tolist(), kw
+
+
+def _pool(tmp_path):
+    """Two tiny instance files: a corridor (2 agents) and a random 6x6 map (2 agents)."""
+    from experiments import coop_maps
+    folder = tmp_path / "pool"
+    folder.mkdir()
+    E.save_instances(folder / "bay.npz", *coop_maps.instances("bay", 6, 1))
+    E.save_instances(folder / "small.npz", *E.generate_instances(6, 2, 6, 0.2, 5))
+    return folder
+
+
+def test_training_on_instance_files_is_paired_across_rewards(tmp_path):
+    """--train-files: the settings are the files; validation on --val-files gives one curve
+    per file; two arms of one seed draw the same instances in the same order."""
+    pool = _pool(tmp_path)
+    kw = dict(updates=4, eval_every=4, log_every=2, checkpoint_every=4, curriculum=False,
+              train_files=str(pool), val_files=str(pool), episode_steps=16)
+    drawn = {}
+    for term in ("none", "max"):
+        cfg = tiny(term=term, **kw)
+        run = T.train(cfg, out=tmp_path / term, progress=False, echo=lambda s: None)
+        log = evaluate.read_log(run["out"] / "log.csv")
+        assert sorted(evaluate.validation_agents(log)) == ["bay", "small"]
+        assert np.isfinite(log["valbay_success"][-1]) and np.isfinite(log["valsmall_steps"][-1])
+        assert set(run["curriculum"]) == {(2, "bay"), (2, "small")}
+        actors = T.Actors(cfg, T.Network(cfg.model_config()), T.Curriculum(cfg),
+                          np.random.default_rng(0), T.training_pool(pool))
+        drawn[term] = [(s["env"].env.starts.tolist(), s["env"].env.goals.tolist())
+                       for s in actors.slots]
+    assert drawn["none"] == drawn["max"]
+    assert len({str(d) for d in drawn["none"]}) > 1
+
+
+def test_instance_files_are_checked_before_training(tmp_path):
+    pool = _pool(tmp_path)
+    maps, starts, goals = E.load_instances(pool / "small.npz")
+    starts[3, 1] = starts[3, 0]                       # two agents on one start
+    E.save_instances(pool / "small.npz", maps, starts, goals)
+    with pytest.raises(ValueError, match=r"--train-files: small instance 3: agents 0 and 1 share the start"):
+        T.train(tiny(curriculum=False, train_files=str(pool)), out=tmp_path / "r",
+                progress=False, echo=lambda s: None)
+    with pytest.raises(ValueError, match="needs --no-curriculum"):
+        tiny(train_files=str(pool))
+    with pytest.raises(FileNotFoundError, match="no such instance file or folder"):
+        T.train(tiny(curriculum=False, train_files=str(tmp_path / "nothing")),
+                out=tmp_path / "r2", progress=False, echo=lambda s: None)
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ValueError, match="no .npz instance files"):
+        evaluate.Validation(tiny(curriculum=False, val_files=str(tmp_path / "empty")))

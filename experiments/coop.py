@@ -1,0 +1,278 @@
+"""Does CoRS make agents cooperate? The cooperation benchmark (issue 23,
+docs/experiments.md §8): pure IQL on small maps where someone must give way,
+the reward the only difference between the arms, paired by seed.
+
+    python -m experiments.coop references          # greedy, PIBT, the optimum on the test split
+    python -m experiments.coop run ARM [ARM ...] --seeds 0-9
+    python -m experiments.coop fresh ARM --seeds 0-2   # the same policies on unseen instances
+    python -m experiments.coop table               # results/coop.csv, coop_paired.csv + markdown
+
+Arms: none (plain DHC rewards), average (Eq. 2) and max (Eq. 5), each with
+alpha 0.1675 and 0.5. Seed s trains every arm from the same initial weights
+(torch's seed) on the same instance stream (--train-files: its own random
+stream), with the same exploration draws; only the rewards differ. Each
+finished seed leaves results/coop/ARM_sSEED.json (test split, instance by
+instance) and results/coop/logs/ARM_sSEED.csv (its validation curve), so the
+statistics can be recomputed by hand and the experiment can span sessions.
+"""
+from __future__ import annotations
+
+import json
+import sys
+
+import numpy as np
+
+import cors
+import env
+import evaluate
+import model
+from experiments import coop_maps, stats
+from experiments.runner import ROOT, cli, train_run
+
+RESULTS = ROOT / "results" / "coop"
+STEPS = 64
+"""the benchmark's episode limit, in training, validation and the table (4x the longest
+optimum or lower bound, 16 steps on rand12)"""
+RECIPE = ["--preset", "cpu", "--prior", "none", "--demo-envs", "0", "--no-curriculum",
+          "--train-files", "testsets/coop/train", "--val-files", "testsets/coop/val",
+          "--episode-steps", str(STEPS), "--val-steps", str(STEPS),
+          "--learning-starts", "5000", "--batch-size", "32", "--agent-steps-per-update", "16",
+          "--lr", "1e-3", "--lr-milestones", "1", "--updates", "1500",
+          "--eval-every", "250", "--log-every", "25", "--checkpoint-every", "250",
+          "--threads", "1", "--no-overlap"]
+"""the small-map IQL recipe of docs/experiments.md §8.1 (experiments/small_iql.py)"""
+ARMS = {
+    "none": ["--term", "none"],
+    "average0.1675": ["--term", "average", "--alpha", str(cors.PAPER_ALPHA)],
+    "average0.5": ["--term", "average", "--alpha", "0.5"],
+    "max0.1675": ["--term", "max", "--alpha", str(cors.PAPER_ALPHA)],
+    "max0.5": ["--term", "max", "--alpha", "0.5"],
+}
+PRIMARY = ("max0.1675", "none")
+"""the comparison stated before the runs (§8.2): the paper's term and alpha against plain DHC"""
+THRESHOLD = 0.8
+"""updates to this mean validation success over the maps"""
+
+
+def seeds_arg(text: str) -> list:
+    """'0-9' or '0,3,5' -> a list of seeds."""
+    try:
+        if "-" in text:
+            lo, hi = (int(x) for x in text.split("-"))
+            return list(range(lo, hi + 1))
+        return [int(x) for x in text.split(",")]
+    except ValueError:
+        raise ValueError(f"--seeds must look like 0-9 or 0,3,5, got {text!r}") from None
+
+
+def play(policy, split: str | None = None, seed: int | None = None) -> dict:
+    """The greedy policy on every map's instances (a split's file, or `seed`'s fresh
+    ones), instance by instance: steps, solved, and who gave way."""
+    out = {}
+    for name in coop_maps.NAMES:
+        if split is not None:
+            maps, starts, goals = env.load_instances(coop_maps.split_path(split, name))
+        else:
+            maps, starts, goals = coop_maps.instances(name, coop_maps.SPLITS["test"][1], seed)
+        envs = evaluate.make_envs(maps, starts, goals, STEPS, where=name)
+        result = evaluate.run_envs(envs, policy, record=True)
+        positions = np.stack(result.positions)                           # (T+1, B, n, 2)
+        out[name] = dict(steps=result.steps.tolist(), solved=result.solved.astype(int).tolist(),
+                         gave_way=[coop_maps.gave_way(name, positions[:, k])
+                                   for k in range(len(envs))])
+    return out
+
+
+def references(split: str = "test") -> dict:
+    """Per map: greedy and PIBT (success, average steps), the optimum (two agents) or the
+    lower bound, and who should give way, instance by instance."""
+    out = {}
+    for name in coop_maps.NAMES:
+        maps, starts, goals = env.load_instances(coop_maps.split_path(split, name))
+        row = dict(agents=int(starts.shape[1]), instances=len(maps))
+        for policy in ("greedy", "pibt"):
+            r = evaluate.run_instances(maps, starts, goals, policy, STEPS)
+            row[policy] = dict(success=float(r.solved.mean()), average_steps=float(r.steps.mean()))
+        envs = evaluate.make_envs(maps, starts, goals, STEPS)
+        row["lower_bound"] = evaluate.lower_bound(envs)
+        if starts.shape[1] == 2:
+            row["optimum"] = [coop_maps.optimum(m, s, g)["makespan"]
+                              for m, s, g in zip(maps, starts, goals)]
+            row["optimal_makespan"] = float(np.mean(row["optimum"]))
+        row["should_give_way"] = [coop_maps.should_give_way(name, m, s, g)
+                                  for m, s, g in zip(maps, starts, goals)]
+        out[name] = row
+    path = RESULTS / f"references_{split}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    model.write_text_atomic(path, json.dumps(out))
+    return out
+
+
+def load_references(split: str = "test") -> dict:
+    path = RESULTS / f"references_{split}.json"
+    return json.loads(path.read_text()) if path.is_file() else references(split)
+
+
+def run(arm: str, seed: int):
+    out = train_run(RECIPE + ARMS[arm] + ["--seed", str(seed)],
+                    ROOT / "runs" / "coop" / f"{arm}_s{seed}", RESULTS / "logs" / f"{arm}_s{seed}.csv")
+    net, _ = model.load_policy(out / "policy.pt")
+    result = dict(arm=arm, seed=seed, flags=RECIPE + ARMS[arm], test=play(net, split="test"))
+    model.write_text_atomic(RESULTS / f"{arm}_s{seed}.json", json.dumps(result))
+    model.copy_atomic(out / "policy.pt", RESULTS / "policies" / f"{arm}_s{seed}.pt")
+
+
+def fresh(arm: str, seed: int, instances_seed: int = 4):
+    """The policy of (arm, seed) on instances of the same maps that no run has seen."""
+    net, _ = model.load_policy(RESULTS / "policies" / f"{arm}_s{seed}.pt")
+    result = dict(arm=arm, seed=seed, instances_seed=instances_seed,
+                  fresh=play(net, seed=instances_seed))
+    model.write_text_atomic(RESULTS / f"{arm}_s{seed}_fresh.json", json.dumps(result))
+
+
+def finished() -> dict:
+    """{arm: {seed: result}} of every results/coop/ARM_sSEED.json."""
+    out = {}
+    for arm in ARMS:
+        for path in sorted(RESULTS.glob(f"{arm}_s*.json")):
+            seed = path.stem[len(arm) + 2:]
+            if seed.isdigit():
+                out.setdefault(arm, {})[int(seed)] = json.loads(path.read_text())
+    return out
+
+
+def per_seed(result: dict, refs: dict, part: str = "test") -> dict:
+    """One seed's numbers: success and average steps per map, their means over the maps,
+    and on the give-way maps the share of solved episodes where the agent that should
+    give way did (instances where both choices are optimal left out)."""
+    row = {}
+    for name, r in result[part].items():
+        row[f"{name}_success"] = float(np.mean(r["solved"]))
+        row[f"{name}_steps"] = float(np.mean(r["steps"]))
+        if name in coop_maps.GIVE_WAY and part == "test":
+            pairs = [(g, s) for g, s, ok in zip(r["gave_way"], refs[name]["should_give_way"],
+                                                r["solved"]) if ok and s is not None]
+            row[f"{name}_right_agent"] = (float(np.mean([g == s for g, s in pairs]))
+                                          if pairs else float("nan"))
+    row["mean_success"] = float(np.mean([row[f"{n}_success"] for n in coop_maps.NAMES]))
+    row["mean_steps"] = float(np.mean([row[f"{n}_steps"] for n in coop_maps.NAMES]))
+    return row
+
+
+def updates_to(arm: str, seed: int, threshold: float = THRESHOLD):
+    """(updates, minutes) at the first validation where the mean success over the maps
+    reaches `threshold`; (None, None) if never."""
+    log = evaluate.read_log(RESULTS / "logs" / f"{arm}_s{seed}.csv")
+    keys = [k for k in evaluate.validation_agents(log)]
+    mean = np.mean([log[f"val{k}_success"] for k in keys], axis=0)
+    hit = np.flatnonzero(np.isfinite(mean) & (mean >= threshold))
+    if not len(hit):
+        return None, None
+    return int(log["update"][hit[0]]), float(log["wall_s"][hit[0]] / 60)
+
+
+def interval(values) -> str:
+    values = np.asarray([v for v in values if np.isfinite(v)], float)
+    if len(values) < 2:
+        return f"{values.mean():.3f}" if len(values) else "-"
+    half = stats.t_975(len(values) - 1) * values.std(ddof=1) / np.sqrt(len(values))
+    return f"{values.mean():.3f} ± {half:.3f}"
+
+
+def table():
+    done, refs = finished(), load_references()
+    if not done:
+        sys.exit("no finished seed yet: python -m experiments.coop run none --seeds 0")
+    rows, paired = [], []
+    for arm, results in done.items():
+        seeds = sorted(results)
+        numbers = {s: per_seed(results[s], refs) for s in seeds}
+        reach = {s: updates_to(arm, s) for s in seeds}
+        for s in seeds:
+            rows.append(dict(arm=arm, seed=s, **numbers[s], updates_to=reach[s][0] or "",
+                             minutes_to=round(reach[s][1], 2) if reach[s][1] else ""))
+        if arm != "none" and "none" in done:
+            common = sorted(set(seeds) & set(done["none"]))
+            if len(common) >= 2:
+                base = {s: per_seed(done["none"][s], refs) for s in common}
+                for key in ["mean_success", "mean_steps"] + [f"{n}_success"
+                                                             for n in coop_maps.NAMES]:
+                    p = stats.paired_seeds([base[s][key] for s in common],
+                                           [numbers[s][key] for s in common])
+                    paired.append(dict(arm=arm, against="none", measure=key, **p))
+    model.write_csv_atomic(ROOT / "results" / "coop.csv", rows[0], rows)
+    if paired:
+        model.write_csv_atomic(ROOT / "results" / "coop_paired.csv", paired[0], paired)
+    names = coop_maps.NAMES
+    print("success on the test split, mean over seeds ± 95 % t interval (seeds)\n")
+    print("| arm | seeds | " + " | ".join(names) + " | mean |")
+    print("|---|---|" + "---|" * (len(names) + 1))
+    for arm in done:
+        arm_rows = [r for r in rows if r["arm"] == arm]
+        cells = [interval([r[f"{n}_success"] for r in arm_rows]) for n in names]
+        print(f"| {arm} | {len(arm_rows)} | " + " | ".join(cells)
+              + f" | {interval([r['mean_success'] for r in arm_rows])} |")
+    for policy in ("greedy", "pibt"):
+        print(f"| *{policy}* | - | " + " | ".join(f"{refs[n][policy]['success']:.3f}"
+                                                  for n in names) + " | |")
+    print(f"\naverage steps (a failure counts the {STEPS}-step limit); optimum or lower bound "
+          "below\n")
+    print("| arm | " + " | ".join(names) + " |")
+    print("|---|" + "---|" * len(names))
+    for arm in done:
+        arm_rows = [r for r in rows if r["arm"] == arm]
+        print(f"| {arm} | " + " | ".join(interval([r[f"{n}_steps"] for r in arm_rows])
+                                         for n in names) + " |")
+    print("| *optimum / lower bound* | " + " | ".join(
+        f"{refs[n]['optimal_makespan']:.2f}" if "optimal_makespan" in refs[n]
+        else f"≥ {refs[n]['lower_bound']:.2f}" for n in names) + " |")
+    print("\nthe right agent gives way (share of solved episodes where one choice is optimal)\n")
+    ways = list(coop_maps.GIVE_WAY)
+    print("| arm | " + " | ".join(ways) + f" | updates to {THRESHOLD:.0%} validation |")
+    print("|---|" + "---|" * (len(ways) + 1))
+    for arm in done:
+        arm_rows = [r for r in rows if r["arm"] == arm]
+        reached = [r["updates_to"] for r in arm_rows if r["updates_to"] != ""]
+        print(f"| {arm} | " + " | ".join(interval([r[f"{n}_right_agent"] for r in arm_rows])
+                                         for n in ways)
+              + f" | {len(reached)}/{len(arm_rows)} seeds, median "
+                f"{np.median(reached) if reached else '-'} |")
+    if paired:
+        print("\npaired over seeds, arm - none (95 % t interval, exact sign-flip p)\n")
+        print("| arm | measure | seeds | difference | 95 % interval | p |")
+        print("|---|---|---|---|---|---|")
+        for p in paired:
+            if p["measure"] in ("mean_success", "mean_steps"):
+                print(f"| {p['arm']} | {p['measure']} | {p['seeds']} | {p['mean_diff']:+.3f} | "
+                      f"[{p['ci_low']:+.3f}, {p['ci_high']:+.3f}] | {p['p']:.3f} |")
+
+
+def main(argv: list):
+    if not argv or argv[0] not in ("references", "run", "fresh", "table"):
+        sys.exit(__doc__)
+    if argv[0] == "references":
+        refs = references()
+        for name, r in refs.items():
+            print(f"{name:7} greedy {r['greedy']['success']:.3f}  pibt {r['pibt']['success']:.3f}"
+                  f"  optimum {r.get('optimal_makespan', float('nan')):.2f}"
+                  f"  lower bound {r['lower_bound']:.2f}")
+        return
+    if argv[0] == "table":
+        return table()
+    names, seeds = argv[1:], [0]
+    if "--seeds" in names:
+        at = names.index("--seeds")
+        if at + 1 >= len(names):
+            raise ValueError("--seeds needs a value, e.g. 0-9")
+        seeds = seeds_arg(names[at + 1])
+        names = names[:at] + names[at + 2:]
+    unknown = [n for n in names if n not in ARMS]
+    if unknown or not names:
+        raise ValueError(f"unknown or no arms {unknown}; choose from {list(ARMS)}")
+    for seed in seeds:                    # seed by seed: every arm of a seed before the next
+        for arm in names:
+            (run if argv[0] == "run" else fresh)(arm, seed)
+
+
+if __name__ == "__main__":
+    cli(main)

@@ -1,0 +1,128 @@
+"""Pure IQL on small maps (issue 23, part 1): why one agent on 10x10 learns
+slowly, and the levers that make it learn. No prior, no demonstrations, plain
+DHC rewards: the paper's method on the smallest cases, one lever at a time.
+
+    python -m experiments.small_iql list                      # the runs and their flags
+    python -m experiments.small_iql run NAME [NAME ...] [--seeds 0,1]
+    python -m experiments.small_iql table                     # results/small_iql.csv + markdown
+
+Every run: 1 thread, acting and learning in turn (--no-overlap: two runs side by
+side use both cores), greedy validation on 50 fixed 10x10 instances (seed 777,
+never a test set) every 25 updates. Each run's log.csv is copied to
+results/small_iql/NAME_sSEED.csv, so the table survives the git-ignored runs/.
+"""
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+
+import evaluate
+import model
+from experiments.runner import ROOT, cli, train_run
+
+RESULTS = ROOT / "results" / "small_iql"
+THRESHOLD = 0.95
+"""the ladder's bar: greedy validation success at or above it"""
+
+# The issue's command: the `cpu` preset cut to one agent on 10x10, pure RL.
+BASE = ["--prior", "none", "--demo-envs", "0", "--term", "none", "--start-agents", "1",
+        "--max-agents", "1", "--start-size", "10", "--max-size", "10", "--no-curriculum",
+        "--val-size", "10", "--val-agents", "1", "--learning-starts", "5000",
+        "--batch-size", "32", "--updates", "400", "--eval-every", "25", "--log-every", "25",
+        "--checkpoint-every", "100", "--threads", "1", "--no-overlap"]
+RUNS = {
+    # name: (lever, value, flags on top of BASE)
+    "base": ("none (the issue's command)", "-", []),
+    "ep64": ("episode length", "64 steps (was 256)", ["--episode-steps", "64"]),
+    "act64": ("agent-steps per update", "64 (was 400)", ["--agent-steps-per-update", "64"]),
+    "nstep8": ("n-step", "8 (was 2)", ["--n-step", "8"]),
+    "target10": ("target period", "10 updates (was 50)", ["--target-every", "10"]),
+    "nstep16": ("n-step", "16 (was 2)", ["--n-step", "16"]),
+    "nstep32": ("n-step", "32 (was 2)", ["--n-step", "32"]),
+    "gamma95": ("discount", "0.95 (was 0.99)", ["--gamma", "0.95"]),
+    "act16": ("agent-steps per update", "16 (was 400): one step of the 16 envs",
+              ["--agent-steps-per-update", "16"]),
+    "act16-lr-long": ("agent-steps 16 + constant lr 1e-3, longer", "2000 updates",
+                      ["--agent-steps-per-update", "16", "--lr", "1e-3", "--lr-milestones", "1",
+                       "--updates", "2000", "--eval-every", "100"]),
+    "sink": ("several at once", "act 32, n-step 8, gamma 0.95, target 20",
+             ["--agent-steps-per-update", "32", "--n-step", "8", "--gamma", "0.95",
+              "--target-every", "20"]),
+}
+
+
+def run(name: str, seed: int):
+    flags = RUNS[name][2] + ["--seed", str(seed)]
+    train_run(BASE + flags, ROOT / "runs" / "small_iql" / f"{name}_s{seed}",
+              RESULTS / f"{name}_s{seed}.csv")
+
+
+def summary(name: str, seed: int) -> dict:
+    lever, value, flags = RUNS[name]
+    log = evaluate.read_log(RESULTS / f"{name}_s{seed}.csv")
+    n = sorted(evaluate.validation_agents(log))[0]
+    evaluated = np.flatnonzero(np.isfinite(log[f"val{n}_success"]))
+    success = log[f"val{n}_success"][evaluated]
+    hit = np.flatnonzero(success >= THRESHOLD)
+    first = evaluated[hit[0]] if len(hit) else None
+    last = evaluated[-1]
+    return dict(run=name, seed=seed, lever=lever, value=value, flags=" ".join(flags),
+                updates=int(log["update"][last]), minutes=round(log["wall_s"][last] / 60, 2),
+                end_success=float(success[-1]), best_success=float(success.max()),
+                end_steps=float(log[f"val{n}_steps"][last]),
+                first_update=int(log["update"][first]) if first is not None else "",
+                first_minutes=round(log["wall_s"][first] / 60, 2) if first is not None else "",
+                curve=" ".join(f"{100 * s:.0f}" for s in success))
+
+
+def done() -> list:
+    """(name, seed) of every run with a results file, in RUNS order."""
+    found = []
+    for name in RUNS:
+        for path in sorted(RESULTS.glob(f"{name}_s*.csv")):
+            seed = path.stem[len(name) + 2:]
+            if seed.isdigit():
+                found.append((name, int(seed)))
+    return found
+
+
+def table():
+    rows = [summary(*key) for key in done()]
+    if not rows:
+        sys.exit("no run yet: python -m experiments.small_iql run base")
+    model.write_csv_atomic(ROOT / "results" / "small_iql.csv", rows[0], rows)
+    print(f"| run | seed | lever | value | first update at >= {THRESHOLD:.0%} (min) "
+          f"| success at the end | validation curve (%, every 25 updates) |")
+    print("|---|---|---|---|---|---|---|")
+    for r in rows:
+        first = f"{r['first_update']} ({r['first_minutes']})" if r["first_update"] != "" else "-"
+        print(f"| {r['run']} | {r['seed']} | {r['lever']} | {r['value']} | {first} "
+              f"| {100 * r['end_success']:.0f} % at {r['updates']} ({r['minutes']} min) "
+              f"| {r['curve']} |")
+
+
+def main(argv: list):
+    if not argv or argv[0] not in ("list", "run", "table"):
+        sys.exit(__doc__)
+    if argv[0] == "list":
+        for name, (lever, value, flags) in RUNS.items():
+            print(f"{name:16} {lever:28} {value:28} {' '.join(flags)}")
+    elif argv[0] == "run":
+        names, seeds = argv[1:], [0]
+        if "--seeds" in names:
+            at = names.index("--seeds")
+            seeds = [int(s) for s in names[at + 1].split(",")]
+            names = names[:at] + names[at + 2:]
+        unknown = [n for n in names if n not in RUNS]
+        if unknown or not names:
+            sys.exit(f"unknown or no run names {unknown}; see: python -m experiments.small_iql list")
+        for name in names:
+            for seed in seeds:
+                run(name, seed)
+    else:
+        table()
+
+
+if __name__ == "__main__":
+    cli(main)

@@ -1,0 +1,76 @@
+"""The cooperation benchmark (experiments/coop_maps.py): shipped instance files match
+their seeds, the two-agent optimum and who must give way on cases worked by hand."""
+import numpy as np
+import pytest
+
+import env as E
+import evaluate
+from experiments import coop, coop_maps
+
+
+@pytest.mark.parametrize("split", list(coop_maps.SPLITS))
+def test_shipped_instance_files_are_their_seeds(split):
+    seed, count = coop_maps.SPLITS[split]
+    for name in coop_maps.NAMES:
+        stored = E.load_instances(coop_maps.split_path(split, name))
+        for got, want in zip(stored, coop_maps.instances(name, count, seed)):
+            np.testing.assert_array_equal(got, want)
+        evaluate.make_envs(*stored, 64, where=name)      # every instance a valid environment
+
+
+def test_splits_differ_and_instances_stand_alone():
+    a = coop_maps.instances("door", 5, coop_maps.SPLITS["val"][0])
+    b = coop_maps.instances("door", 5, coop_maps.SPLITS["test"][0])
+    assert not np.array_equal(a[1], b[1])
+    third = coop_maps.instance("door", np.random.default_rng(
+        [coop_maps.SPLITS["val"][0], coop_maps.NAMES.index("door"), 2]))
+    np.testing.assert_array_equal(third[1], a[1][2])
+
+
+def test_bay_optimum_and_who_gives_way_by_hand():
+    grid, cells = coop_maps.drawn("bay")
+    # agent 0 stands on its goal under the bay; agent 1 walks the corridor's 10 cells
+    starts, goals = np.array([(1, 5), (1, 0)]), np.array([(1, 5), (1, 10)])
+    best = coop_maps.optimum(grid, starts, goals, cells)
+    assert best["makespan"] == 10          # agent 0 steps up and back while agent 1 passes
+    assert best[0] == 10 and best[1] > 10  # agent 1 in the bay first costs more
+    assert coop_maps.should_give_way("bay", grid, starts, goals) == 0
+
+
+def test_a_corridor_without_a_bay_has_no_solution():
+    grid = np.zeros((1, 5), bool)
+    best = coop_maps.optimum(grid, [(0, 0), (0, 4)], [(0, 4), (0, 0)], limit=20)
+    assert best["makespan"] is None
+
+
+def test_gave_way_reads_the_recorded_episode():
+    # pocket: agent 1 steps into the pocket (0, 5) at step 2, agent 0 never does
+    pos = np.array([[(1, 3), (1, 6)], [(1, 4), (1, 5)], [(1, 4), (0, 5)], [(1, 5), (0, 5)]])
+    assert coop_maps.gave_way("pocket", pos) == 1
+    # door: the agent that passes the door second gave way
+    door = np.array([[(2, 3), (2, 6)], [(2, 4), (2, 5)], [(2, 5), (1, 5)], [(2, 6), (2, 4)]])
+    assert coop_maps.gave_way("door", door) == 1
+    assert coop_maps.gave_way("cross", door) is None
+    assert coop_maps.gave_way("bay", pos[:1]) is None      # no one on the bay cell
+
+
+def test_seeds_argument():
+    assert coop.seeds_arg("0-3") == [0, 1, 2, 3]
+    assert coop.seeds_arg("2,5") == [2, 5]
+    with pytest.raises(ValueError, match="--seeds must look like"):
+        coop.seeds_arg("a-b")
+
+
+def test_stored_references_are_what_the_code_computes():
+    """results/coop/references_test.json (notebook 04's table) for the bay and door maps."""
+    import json
+    stored = json.loads((coop.RESULTS / "references_test.json").read_text())
+    for name in ("bay", "door"):
+        maps, starts, goals = E.load_instances(coop_maps.split_path("test", name))
+        greedy = evaluate.run_instances(maps, starts, goals, "greedy", coop.STEPS)
+        assert stored[name]["greedy"]["success"] == pytest.approx(greedy.solved.mean())
+        first = list(zip(maps, starts, goals))[:40]            # the searches: 40 of 200
+        assert stored[name]["should_give_way"][:40] == [
+            coop_maps.should_give_way(name, m, s, g) for m, s, g in first]
+        assert stored[name]["optimum"][:40] == [coop_maps.optimum(m, s, g)["makespan"]
+                                                for m, s, g in first]
