@@ -26,6 +26,7 @@ import io
 import json
 import math
 import os
+import re
 import sys
 import time
 from pathlib import Path
@@ -226,12 +227,16 @@ class Validation:
         limit = lambda size: cfg.val_steps or env.step_limit(size)  # noqa: E731
         self.max_steps = limit(cfg.val_size)
         if cfg.val_files:
-            self.sets = {name: (maps, starts, goals) for name, maps, starts, goals
-                         in env.instance_files(cfg.val_files)}
-            bad = [name for name in self.sets if name.isdigit() or not name.isidentifier()]
+            try:
+                files = env.instance_files(cfg.val_files)
+            except (OSError, ValueError) as err:
+                raise type(err)(f"--val-files {err}") from None
+            self.sets = {name: (maps, starts, goals) for name, maps, starts, goals in files}
+            bad = [name for name in self.sets
+                   if name.isdigit() or not re.fullmatch(r"[A-Za-z0-9_.-]+", name)]
             if bad:
                 raise ValueError(f"--val-files: {bad[0]!r} cannot name a log column: a file's "
-                                 "name must be letters, digits and _, not all digits")
+                                 "name must be letters, digits, '_', '.' or '-', not all digits")
         else:
             self.sets = {n: env.generate_instances(cfg.val_size, n, cfg.val_instances,
                                                    env.TESTSET_DENSITY, cfg.val_seed)

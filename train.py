@@ -766,7 +766,10 @@ def initial_network(cfg: Config, device, init: bool = True) -> Network:
 def training_pool(path) -> list:
     """The --train-files instances, each checked as an environment would be
     (obstacles, duplicate or unreachable starts and goals) before any work."""
-    pool = instance_files(path)
+    try:
+        pool = instance_files(path)
+    except (OSError, ValueError) as err:
+        raise type(err)(f"--train-files {err}") from None
     for name, maps, starts, goals in pool:
         for k in range(len(maps)):
             try:

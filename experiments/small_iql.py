@@ -46,6 +46,22 @@ RUNS = {
     "act16-lr-long": ("agent-steps 16 + constant lr 1e-3, longer", "2000 updates",
                       ["--agent-steps-per-update", "16", "--lr", "1e-3", "--lr-milestones", "1",
                        "--updates", "2000", "--eval-every", "100"]),
+    "act16-lr-nstep8": ("n-step on top of act16-lr", "8 (was 2), 800 updates",
+                        ["--agent-steps-per-update", "16", "--lr", "1e-3", "--lr-milestones", "1",
+                         "--updates", "800", "--eval-every", "100", "--n-step", "8"]),
+    "act16-lr-nstep16": ("n-step on top of act16-lr", "16 (was 2), 800 updates",
+                         ["--agent-steps-per-update", "16", "--lr", "1e-3", "--lr-milestones",
+                          "1", "--updates", "800", "--eval-every", "100", "--n-step", "16"]),
+    "act16-lr-4000": ("act16-lr-long, twice as long", "4000 updates",
+                      ["--agent-steps-per-update", "16", "--lr", "1e-3", "--lr-milestones", "1",
+                       "--updates", "4000", "--eval-every", "100"]),
+    "act16-lr-gamma95": ("discount on top of act16-lr", "0.95 (was 0.99), 800 updates",
+                         ["--agent-steps-per-update", "16", "--lr", "1e-3", "--lr-milestones",
+                          "1", "--updates", "800", "--eval-every", "100", "--gamma", "0.95"]),
+    "act16-lr-small": ("network size on top of act16-lr", "8 channels, hidden 32, 800 updates",
+                       ["--agent-steps-per-update", "16", "--lr", "1e-3", "--lr-milestones", "1",
+                        "--updates", "800", "--eval-every", "100", "--channels", "8",
+                        "--hidden", "32"]),
     "sink": ("several at once", "act 32, n-step 8, gamma 0.95, target 20",
              ["--agent-steps-per-update", "32", "--n-step", "8", "--gamma", "0.95",
               "--target-every", "20"]),
@@ -73,6 +89,7 @@ def summary(name: str, seed: int) -> dict:
                 end_steps=float(log[f"val{n}_steps"][last]),
                 first_update=int(log["update"][first]) if first is not None else "",
                 first_minutes=round(log["wall_s"][first] / 60, 2) if first is not None else "",
+                every=int(np.diff(log["update"][evaluated]).min()) if len(evaluated) > 1 else "",
                 curve=" ".join(f"{100 * s:.0f}" for s in success))
 
 
@@ -93,13 +110,13 @@ def table():
         sys.exit("no run yet: python -m experiments.small_iql run base")
     model.write_csv_atomic(ROOT / "results" / "small_iql.csv", rows[0], rows)
     print(f"| run | seed | lever | value | first update at >= {THRESHOLD:.0%} (min) "
-          f"| success at the end | validation curve (%, every 25 updates) |")
-    print("|---|---|---|---|---|---|---|")
+          f"| success at the end | validation curve (%, every N updates) | N |")
+    print("|---|---|---|---|---|---|---|---|")
     for r in rows:
         first = f"{r['first_update']} ({r['first_minutes']})" if r["first_update"] != "" else "-"
         print(f"| {r['run']} | {r['seed']} | {r['lever']} | {r['value']} | {first} "
               f"| {100 * r['end_success']:.0f} % at {r['updates']} ({r['minutes']} min) "
-              f"| {r['curve']} |")
+              f"| {r['curve']} | {r['every']} |")
 
 
 def main(argv: list):

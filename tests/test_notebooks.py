@@ -168,3 +168,7 @@ def test_04_prints_the_benchmark_references(outputs):
     assert "| bay | 2 | 0.0 % | 67.5 % (26.1 steps) | 7.91 | 200 / 0 / 0 |" in text
     assert "| pocket | 2 | 0.0 % | 85.0 % (18.5 steps) | 8.92 | 73 / 66 / 61 |" in text
     assert "| rand12 | 6 | 8.5 % | 89.0 % (22.8 steps) | ≥ 16.20 | – |" in text
+    # on bay, Eq. 5 scores agent 1's best reply: blocking is cheap; Eq. 2 its actual collision
+    assert ("| stay | push right | +0.000 | -0.500 | -0.075 | +0.0000 / +0.0000 | "
+            "-0.0838 / -0.0126 | -0.2500 / -0.0375 |") in text
+    assert "| up | wait | -0.075 | -0.075 | -0.070 | -0.0750 / -0.0750 | -0.0750 / -0.0742 |" in text

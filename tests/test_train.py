@@ -484,3 +484,16 @@ def test_instance_files_are_checked_before_training(tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(ValueError, match="no .npz instance files"):
         evaluate.Validation(tiny(curriculum=False, val_files=str(tmp_path / "empty")))
+
+
+def test_validation_on_files_names_its_curves_by_file(tmp_path):
+    folder = tmp_path / "val"
+    folder.mkdir()
+    instances = E.generate_instances(6, 2, 3, 0.2, 5)
+    E.save_instances(folder / "40x40_4agents.npz", *instances)      # a test set's kind of name
+    val = evaluate.Validation(tiny(curriculum=False, val_files=str(folder), val_steps=16))
+    assert list(val.sets) == ["40x40_4agents"] and val.envs["40x40_4agents"][0].max_steps == 16
+    assert evaluate.validation_agents(val.columns()) == ["40x40_4agents"]
+    E.save_instances(folder / "12.npz", *instances)
+    with pytest.raises(ValueError, match="'12' cannot name a log column"):
+        evaluate.Validation(tiny(curriculum=False, val_files=str(folder)))
