@@ -236,13 +236,14 @@ class Validation:
                    if name.isdigit() or not re.fullmatch(r"[A-Za-z0-9_.-]+", name)]
             if bad:
                 raise ValueError(f"--val-files: {bad[0]!r} cannot name a log column: a file's "
-                                 "name must be letters, digits, '_', '.' or '-', not all digits")
+                                 "name must be ASCII letters, digits, '_', '.' or '-', not all digits")
         else:
             self.sets = {n: env.generate_instances(cfg.val_size, n, cfg.val_instances,
                                                    env.TESTSET_DENSITY, cfg.val_seed)
                          for n in cfg.val_agents}
+        where = (lambda key: f"--val-files {cfg.val_files}: {key}") if cfg.val_files else str
         self.envs = {key: make_envs(*instances, limit(instances[0].shape[1]),
-                                    where=str(key))                # BFS maps once
+                                    where=where(key))              # BFS maps once
                      for key, instances in self.sets.items()}
 
     def columns(self) -> list:

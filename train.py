@@ -112,8 +112,9 @@ class Config:
     episode_steps: int = setting(256, ge(1))
     train_files: str = setting("", ANY, "instead of random maps: a .npz instance file or a folder "
                                "of them; each episode draws a file, then one of its instances, "
-                               "from its own stream (seed, 2): every arm of a seed sees the same "
-                               "instances (needs --no-curriculum)")
+                               "from its own stream (seed, 2): every arm of a seed gets the same "
+                               "sequence of instances, in the order episodes start (needs "
+                               "--no-curriculum)")
     # -- actors
     num_envs: int = setting(16, ge(1), "environments in lock-step; env k explores with "
                             "0.4^(1 + 7k/(K-1))")
@@ -138,6 +139,9 @@ class Config:
     lr_milestones: tuple = setting((0.2, 0.6), (lambda v: all(0 <= x <= 1 for x in v) and list(
         v) == sorted(v), "non-decreasing fractions in [0, 1]"), "lr halves at these fractions")
     grad_clip: float = setting(40.0, gt(0))
+    double_q: bool = setting(False, ANY, "double DQN (van Hasselt et al. 2016): the online "
+                             "network picks the bootstrap action, the target network values it "
+                             "(DHC and CoRS: plain max)")
     target_every: int = setting(50, ge(1), "updates between target-network copies (DHC: 2000)")
     updates: int = setting(8000, ge(0), "length of the run in learner updates (paper: 500k)")
     # -- the demonstration prior (DQfD's large-margin loss; not in the paper)
@@ -284,6 +288,8 @@ class Curriculum:
         """Returns the settings this episode unlocked."""
         past = self.history[setting]
         past.append(success)
+        if not self.cfg.curriculum:       # a fixed mixture (random maps or --train-files)
+            return []
         new = []
         if len(past) == past.maxlen and np.mean(past) >= self.cfg.unlock_success:
             n, size = setting
@@ -704,7 +710,11 @@ class Learner:
         with torch.no_grad():
             _, h = self.net.sequence(obs[:B], t["hidden"], comm[:B], valid[:B])   # burn-in
             q_next, _ = self.target.sequence(obs, t["hidden"], comm, valid)        # (S, N, 5)
-            best_next = q_next.max(-1).values.gather(0, t["boot_at"])              # (S, N)
+            if cfg.double_q:                    # van Hasselt et al. 2016, Eq. 4
+                pick = self.net.sequence(obs, t["hidden"], comm, valid)[0].argmax(-1, keepdim=True)
+                best_next = q_next.gather(-1, pick)[..., 0].gather(0, t["boot_at"])
+            else:
+                best_next = q_next.max(-1).values.gather(0, t["boot_at"])          # (S, N)
             y = (t["returns"] + t["bootstrap"] * best_next)[B:B + T]               # (T, N)
         q, _ = self.net.sequence(obs[B:B + T], h, comm[B:B + T], valid[B:B + T])  # (T, N, 5)
         q_taken = q.gather(-1, t["actions"][B:B + T, :, None])[..., 0]            # (T, N)
@@ -761,6 +771,13 @@ def initial_network(cfg: Config, device, init: bool = True) -> Network:
                              f"run's {net.config}")
         net.load_state_dict(source.state_dict())
     return net
+
+
+def pool_fingerprint(pool) -> list:
+    """[(file name, sha1 of its instances)]: a resumed run must train on the same files."""
+    import hashlib
+    return [[name, hashlib.sha1(m.tobytes() + s.tobytes() + g.tobytes()).hexdigest()]
+            for name, m, s, g in pool]
 
 
 def training_pool(path) -> list:
@@ -844,6 +861,9 @@ def train(cfg: Config | None = None, out=None, progress: bool = True, echo=None,
     pool = training_pool(cfg.train_files) if cfg.train_files else None
     learner, replay, curriculum = Learner(cfg, net, device), Replay(cfg), Curriculum(cfg, pool)
     counters = dict(env_steps=0, agent_steps=0, episodes=0, wall_s=0.0)
+    if state is not None and pool and state.get("pool") != pool_fingerprint(pool):
+        raise ValueError(f"--train-files {cfg.train_files}: the files differ from those the "
+                         "checkpoint was trained on (names or contents); resume with those")
     try:
         if state is not None:
             learner.load_state_dict(state["learner"])
@@ -879,6 +899,7 @@ def train(cfg: Config | None = None, out=None, progress: bool = True, echo=None,
                          "learner": learner.state_dict(), "replay": replay.state_dict(),
                          "curriculum": curriculum.state_dict(), "actors": actors.state_dict(),
                          "counters": counters, "numpy_rng": rng.bit_generator.state,
+                         "pool": pool_fingerprint(pool) if pool else None,
                          "torch_rng": torch.get_rng_state()},
                         out / "checkpoint.pt")
             save_atomic(policy_state(net, dataclasses.asdict(cfg), counters), out / "policy.pt")

@@ -9,8 +9,10 @@ the reward the only difference between the arms, paired by seed.
 
 Arms: none (plain DHC rewards), average (Eq. 2) and max (Eq. 5), each with
 alpha 0.1675 and 0.5. Seed s trains every arm from the same initial weights
-(torch's seed) on the same instance stream (--train-files: its own random
-stream), with the same exploration draws; only the rewards differ. Each
+(torch's seed) on the same sequence of instances, in the order episodes start
+(--train-files: a random stream of its own), and the same exploration stream;
+only the rewards differ (once episode lengths differ, which environment gets
+which instance and draw can differ too). Each
 finished seed leaves results/coop/ARM_sSEED.json (test split, instance by
 instance) and results/coop/logs/ARM_sSEED.csv (its validation curve), so the
 statistics can be recomputed by hand and the experiment can span sessions.
@@ -27,7 +29,7 @@ import env
 import evaluate
 import model
 from experiments import coop_maps, stats
-from experiments.runner import ROOT, cli, train_run
+from experiments.runner import ROOT, cli, seeds_arg, split_seeds, train_run  # noqa: F401
 
 RESULTS = ROOT / "results" / "coop"
 STEPS = 64
@@ -52,17 +54,6 @@ PRIMARY = ("max0.1675", "none")
 """the comparison stated before the runs (§8.2): the paper's term and alpha against plain DHC"""
 THRESHOLD = 0.8
 """updates to this mean validation success over the maps"""
-
-
-def seeds_arg(text: str) -> list:
-    """'0-9' or '0,3,5' -> a list of seeds."""
-    try:
-        if "-" in text:
-            lo, hi = (int(x) for x in text.split("-"))
-            return list(range(lo, hi + 1))
-        return [int(x) for x in text.split(",")]
-    except ValueError:
-        raise ValueError(f"--seeds must look like 0-9 or 0,3,5, got {text!r}") from None
 
 
 def play(policy, split: str | None = None, seed: int | None = None) -> dict:
@@ -180,9 +171,10 @@ def interval(values) -> str:
 
 
 def table():
-    done, refs = finished(), load_references()
+    done = finished()
     if not done:
         sys.exit("no finished seed yet: python -m experiments.coop run none --seeds 0")
+    refs = load_references()
     rows, paired = [], []
     for arm, results in done.items():
         seeds = sorted(results)
@@ -249,7 +241,7 @@ def table():
 
 def main(argv: list):
     if not argv or argv[0] not in ("references", "run", "fresh", "table"):
-        sys.exit(__doc__)
+        sys.exit(__doc__ + (f"\nunknown command {argv[0]!r}" if argv else ""))
     if argv[0] == "references":
         refs = references()
         for name, r in refs.items():
@@ -259,13 +251,7 @@ def main(argv: list):
         return
     if argv[0] == "table":
         return table()
-    names, seeds = argv[1:], [0]
-    if "--seeds" in names:
-        at = names.index("--seeds")
-        if at + 1 >= len(names):
-            raise ValueError("--seeds needs a value, e.g. 0-9")
-        seeds = seeds_arg(names[at + 1])
-        names = names[:at] + names[at + 2:]
+    names, seeds = split_seeds(argv[1:])
     unknown = [n for n in names if n not in ARMS]
     if unknown or not names:
         raise ValueError(f"unknown or no arms {unknown}; choose from {list(ARMS)}")

@@ -65,8 +65,8 @@ RANDOM = {"rand8": (8, 3), "rand10": (10, 4), "rand12": (12, 6)}
 """name: (size, agents), density 0.3 (the test sets')"""
 NAMES = list(DRAWN) + list(RANDOM)
 GIVE_WAY = {"bay": "enters", "pocket": "enters", "door": "second"}
-"""how the agent that gives way is seen: it enters the 'y' cells first (bay, pocket),
-or it passes the 'y' cell (the door) second"""
+"""how the agent that gives way is seen: it is the first to stand on a 'y' cell (the bay,
+the pocket), or the second to reach the room it is going to (the door)"""
 
 
 def drawn(name: str):
@@ -142,20 +142,35 @@ def write():
 
 # ------------------------------------------------------------ the optimum (two agents)
 
-def optimum(obstacles, starts, goals, give_way=None, limit: int = 64) -> dict:
+def marks(name: str, starts) -> np.ndarray:
+    """(2, H, W) bool: the cells on which agent i counts as having made its choice:
+    the give-way cells (bay, pocket), or the room across the door from its start (door)."""
+    grid, cells = drawn(name)
+    out = np.zeros((2, *grid.shape), bool)
+    if GIVE_WAY[name] == "enters":
+        out[:, cells[:, 0], cells[:, 1]] = True
+    else:
+        door = cells[0, 1]
+        cols = np.arange(grid.shape[1])
+        for i in range(2):
+            far = cols > door if starts[i][1] < door else cols < door
+            out[i][:, far] = True
+    return out & ~grid
+
+
+def optimum(obstacles, starts, goals, marked=None, limit: int = 64) -> dict:
     """Breadth-first search over joint states of two agents under env.step_positions
     (the paper's conflict rule): the shortest makespan (steps until both stand on their
-    goals at once), and with `give_way` cells, the shortest makespan when agent 0, or
-    agent 1, is the first to stand on one of them: {"makespan": m, 0: m0, 1: m1}
-    (None where not reached within `limit`)."""
+    goals at once), and with `marked` ((2, H, W) bool, `marks`), the shortest makespan
+    when agent 0, or agent 1, is the first to stand on one of its marked cells:
+    {"makespan": m, 0: m0, 1: m1} (None where not reached within `limit`)."""
     grid = env.as_obstacles(obstacles)
     starts, goals = np.asarray(starts), np.asarray(goals)
     if len(starts) != 2:
         raise ValueError(f"optimum searches two agents, got {len(starts)}")
     H, W = grid.shape
-    special = np.zeros((H, W), bool)
-    if give_way is not None and len(give_way):
-        special[tuple(np.asarray(give_way).T)] = True
+    special = np.zeros((2, H, W), bool) if marked is None else np.asarray(marked, bool)
+    give_way = None if marked is None else True
     joint = np.stack(np.meshgrid(np.arange(5), np.arange(5), indexing="ij"), -1).reshape(25, 2)
     # state: positions (2, 2) and who first stood on a give-way cell: 2 nobody, 0, 1, 3 both
     pos, who = starts[None], np.array([2])
@@ -165,7 +180,7 @@ def optimum(obstacles, starts, goals, give_way=None, limit: int = 64) -> dict:
         F = len(pos)
         nxt, _ = env.step_positions(grid, np.repeat(pos, 25, 0), np.tile(joint, (F, 1)))
         w = np.repeat(who, 25)
-        on = special[nxt[..., 0], nxt[..., 1]]                              # (F*25, 2)
+        on = np.stack([special[i][nxt[:, i, 0], nxt[:, i, 1]] for i in (0, 1)], -1)  # (F*25, 2)
         first = np.where(on[:, 0] & on[:, 1], 3, np.where(on[:, 0], 0, np.where(on[:, 1], 1, 2)))
         w = np.where(w == 2, first, w)
         done = (nxt == goals).all((1, 2))
@@ -192,8 +207,7 @@ def should_give_way(name: str, obstacles, starts, goals) -> int | None:
     when both choices are optimal (or for maps with no give-way cells)."""
     if name not in GIVE_WAY:
         return None
-    _, cells = drawn(name)
-    best = optimum(obstacles, starts, goals, cells)
+    best = optimum(obstacles, starts, goals, marks(name, starts))
     m0, m1 = best[0], best[1]
     big = 10 ** 6
     m0, m1 = m0 or big, m1 or big
@@ -204,13 +218,15 @@ def should_give_way(name: str, obstacles, starts, goals) -> int | None:
 
 
 def gave_way(name: str, positions: np.ndarray) -> int | None:
-    """Who gave way in one recorded episode: positions (T+1, 2, 2); None if no one did
-    (or both at once)."""
+    """Who gave way in one recorded episode, positions (T+1, 2, 2): by GIVE_WAY's sense,
+    from the first agent to stand on one of its marked cells (`marks`); None if no one
+    did, or both at once. On the door an agent that reaches the far room and comes back
+    still counts as first: read it on solved episodes."""
     if name not in GIVE_WAY:
         return None
-    _, cells = drawn(name)
-    on = (positions[:, :, None, :] == cells[None, None]).all(-1).any(-1)     # (T+1, 2)
-    steps = np.flatnonzero(on.any(1))
+    marked = marks(name, positions[0])
+    on = np.stack([marked[i][positions[:, i, 0], positions[:, i, 1]] for i in (0, 1)], -1)
+    steps = np.flatnonzero(on.any(1))                                        # on (T+1, 2)
     if not len(steps) or on[steps[0]].all():
         return None
     enters = int(np.flatnonzero(on[steps[0]])[0])
@@ -234,7 +250,7 @@ def main(argv: list):
     elif argv[:1] == ["show"]:
         show()
     else:
-        sys.exit(__doc__)
+        sys.exit(__doc__ + (f"\nunknown command {argv[0]!r}" if argv else ""))
 
 
 if __name__ == "__main__":

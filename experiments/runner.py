@@ -59,3 +59,31 @@ def env_switch(name: str, default: bool = False) -> bool:
     if text in ("0", "false", "no", "off"):
         return False
     raise ValueError(f"{name}={os.environ[name]!r}: use 1/true/yes/on or 0/false/no/off")
+
+
+def seeds_arg(text: str) -> list:
+    """'0-9' or '0,3,5' -> a list of distinct seeds, as --seeds takes them."""
+    try:
+        if "-" in text:
+            lo, hi = (int(x) for x in text.split("-"))
+            seeds = list(range(lo, hi + 1))
+        else:
+            seeds = [int(x) for x in text.split(",")]
+    except ValueError:
+        raise ValueError(f"--seeds must look like 0-9 or 0,3,5, got {text!r}") from None
+    if not seeds or len(set(seeds)) < len(seeds) or min(seeds) < 0:
+        raise ValueError(f"--seeds {text!r}: need distinct seeds >= 0, low-high with low <= high")
+    return seeds
+
+
+def split_seeds(argv: list) -> tuple:
+    """(names, seeds) from 'NAME [NAME ...] [--seeds 0-9]' (seed 0 without --seeds)."""
+    names, seeds = list(argv), [0]
+    if "--seeds" in names:
+        at = names.index("--seeds")
+        if at + 1 >= len(names):
+            raise ValueError("--seeds needs a value, e.g. 0-9")
+        seeds = seeds_arg(names[at + 1])
+        names = names[:at] + names[at + 2:]
+    return names, seeds
+

@@ -8,7 +8,7 @@ DHC rewards: the paper's method on the smallest cases, one lever at a time.
 
 Every run: 1 thread, acting and learning in turn (--no-overlap: two runs side by
 side use both cores), greedy validation on 50 fixed 10x10 instances (seed 777,
-never a test set) every 25 updates. Each run's log.csv is copied to
+never a test set) every 25 updates (100 in the longer runs). Each run's log.csv is copied to
 results/small_iql/NAME_sSEED.csv, so the table survives the git-ignored runs/.
 """
 from __future__ import annotations
@@ -19,7 +19,7 @@ import numpy as np
 
 import evaluate
 import model
-from experiments.runner import ROOT, cli, train_run
+from experiments.runner import ROOT, cli, split_seeds, train_run
 
 RESULTS = ROOT / "results" / "small_iql"
 THRESHOLD = 0.95
@@ -55,6 +55,9 @@ RUNS = {
     "act16-lr-4000": ("act16-lr-long, twice as long", "4000 updates",
                       ["--agent-steps-per-update", "16", "--lr", "1e-3", "--lr-milestones", "1",
                        "--updates", "4000", "--eval-every", "100"]),
+    "act16-lr-double": ("double DQN on top of act16-lr", "on, 800 updates",
+                        ["--agent-steps-per-update", "16", "--lr", "1e-3", "--lr-milestones",
+                         "1", "--updates", "800", "--eval-every", "100", "--double-q"]),
     "act16-lr-gamma95": ("discount on top of act16-lr", "0.95 (was 0.99), 800 updates",
                          ["--agent-steps-per-update", "16", "--lr", "1e-3", "--lr-milestones",
                           "1", "--updates", "800", "--eval-every", "100", "--gamma", "0.95"]),
@@ -121,16 +124,12 @@ def table():
 
 def main(argv: list):
     if not argv or argv[0] not in ("list", "run", "table"):
-        sys.exit(__doc__)
+        sys.exit(__doc__ + (f"\nunknown command {argv[0]!r}" if argv else ""))
     if argv[0] == "list":
         for name, (lever, value, flags) in RUNS.items():
             print(f"{name:16} {lever:28} {value:28} {' '.join(flags)}")
     elif argv[0] == "run":
-        names, seeds = argv[1:], [0]
-        if "--seeds" in names:
-            at = names.index("--seeds")
-            seeds = [int(s) for s in names[at + 1].split(",")]
-            names = names[:at] + names[at + 2:]
+        names, seeds = split_seeds(argv[1:])
         unknown = [n for n in names if n not in RUNS]
         if unknown or not names:
             sys.exit(f"unknown or no run names {unknown}; see: python -m experiments.small_iql list")

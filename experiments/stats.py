@@ -57,14 +57,14 @@ T_975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 
 def t_975(df: int) -> float:
     if df < 1:
         raise ValueError(f"need at least 1 degree of freedom, got {df}")
-    below = [d for d in T_975 if d <= df]
-    return T_975[max(below)] if df <= 30 else 1.96    # a table gap: the next smaller df (wider)
+    return T_975[max(d for d in T_975 if d <= df)]   # between rows or past 30: the wider one
 
 
 def paired_seeds(a, b) -> dict:
     """Arm B against arm A, one number per seed for each (the same seeds, in the same
     order): the mean difference B - A, its 95 % t interval, and the exact two-sided
-    sign-flip (permutation) p over all 2^k sign patterns of the differences."""
+    sign-flip (permutation) p over all 2^k sign patterns of the differences (a seeded
+    sample of 2^16 patterns beyond 16 seeds)."""
     a, b = np.asarray(a, float), np.asarray(b, float)
     if a.shape != b.shape or a.ndim != 1 or len(a) < 2:
         raise ValueError(f"paired seeds need two equal-length lists of >= 2, got {a.shape} "
@@ -72,7 +72,10 @@ def paired_seeds(a, b) -> dict:
     d = b - a
     k, mean = len(d), float(d.mean())
     half = t_975(k - 1) * d.std(ddof=1) / math.sqrt(k)
-    signs = 1 - 2 * ((np.arange(2 ** k)[:, None] >> np.arange(k)) & 1)        # (2^k, k)
+    if k <= 16:                                  # every sign pattern, (2^k, k)
+        signs = 1 - 2 * ((np.arange(2 ** k)[:, None] >> np.arange(k)) & 1)
+    else:                                        # 2^16 seeded random patterns
+        signs = np.random.default_rng(0).choice([-1, 1], (2 ** 16, k))
     flipped = np.abs((signs * d).mean(1))
     p = float((flipped >= abs(mean) - 1e-12).mean())
     return dict(seeds=k, mean_diff=mean, ci_low=mean - half, ci_high=mean + half, p=p)

@@ -819,7 +819,7 @@ def coop_references_table(split: str = "test") -> str:
     return "\n".join(lines)
 
 
-def ladder_figure(names=("base", "act64", "act16", "act16-lr-long", "target10", "sink")):
+def ladder_figure(names=("base", "act64", "act16", "act16-lr-4000", "target10", "sink")):
     """Greedy validation success of the first rung's runs (results/small_iql/NAME_s0.csv),
     one agent on 10x10, against updates and against minutes."""
     import evaluate

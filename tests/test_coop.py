@@ -31,7 +31,7 @@ def test_bay_optimum_and_who_gives_way_by_hand():
     grid, cells = coop_maps.drawn("bay")
     # agent 0 stands on its goal under the bay; agent 1 walks the corridor's 10 cells
     starts, goals = np.array([(1, 5), (1, 0)]), np.array([(1, 5), (1, 10)])
-    best = coop_maps.optimum(grid, starts, goals, cells)
+    best = coop_maps.optimum(grid, starts, goals, coop_maps.marks("bay", starts))
     assert best["makespan"] == 10          # agent 0 steps up and back while agent 1 passes
     assert best[0] == 10 and best[1] > 10  # agent 1 in the bay first costs more
     assert coop_maps.should_give_way("bay", grid, starts, goals) == 0
@@ -51,14 +51,26 @@ def test_gave_way_reads_the_recorded_episode():
     door = np.array([[(2, 3), (2, 6)], [(2, 4), (2, 5)], [(2, 5), (1, 5)], [(2, 6), (2, 4)]])
     assert coop_maps.gave_way("door", door) == 1
     assert coop_maps.gave_way("cross", door) is None
+    # door: agent 0 steps onto the door and back, agent 1 crosses first, then agent 0
+    back = np.array([[(2, 3), (2, 6)], [(2, 4), (2, 5)], [(2, 3), (1, 5)], [(1, 3), (2, 5)],
+                     [(1, 3), (2, 4)], [(1, 3), (2, 3)], [(2, 4), (3, 3)], [(2, 5), (3, 3)]])
+    assert coop_maps.gave_way("door", back) == 0
     assert coop_maps.gave_way("bay", pos[:1]) is None      # no one on the bay cell
 
 
 def test_seeds_argument():
-    assert coop.seeds_arg("0-3") == [0, 1, 2, 3]
-    assert coop.seeds_arg("2,5") == [2, 5]
+    from experiments.runner import seeds_arg, split_seeds
+    assert seeds_arg("0-3") == [0, 1, 2, 3]
+    assert seeds_arg("2,5") == [2, 5]
+    assert split_seeds(["none", "max0.5", "--seeds", "1-2"]) == (["none", "max0.5"], [1, 2])
+    assert split_seeds(["none"]) == (["none"], [0])
     with pytest.raises(ValueError, match="--seeds must look like"):
-        coop.seeds_arg("a-b")
+        seeds_arg("a-b")
+    for bad in ("5-3", "0,0"):
+        with pytest.raises(ValueError, match="need distinct seeds"):
+            seeds_arg(bad)
+    with pytest.raises(ValueError, match="--seeds needs a value"):
+        split_seeds(["base", "--seeds"])
 
 
 def test_stored_references_are_what_the_code_computes():

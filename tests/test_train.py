@@ -497,3 +497,37 @@ def test_validation_on_files_names_its_curves_by_file(tmp_path):
     E.save_instances(folder / "12.npz", *instances)
     with pytest.raises(ValueError, match="'12' cannot name a log column"):
         evaluate.Validation(tiny(curriculum=False, val_files=str(folder)))
+
+
+def test_double_q_equals_the_plain_max_while_the_target_is_the_network(tmp_path):
+    """Right after a target copy the online network's argmax is the target's own: the two
+    targets agree; after an update they may differ."""
+    cfg = tiny(updates=6, checkpoint_every=2, log_every=2, eval_every=0)
+    run = T.train(cfg, out=tmp_path / "run", progress=False, echo=lambda s: None)
+    state = T.load_checkpoint(run["out"] / "checkpoint.pt")
+    targets = {}
+    for double in (False, True):
+        c = tiny(double_q=double)
+        net = T.initial_network(c, "cpu", init=False)
+        learner = T.Learner(c, net, "cpu")
+        learner.load_state_dict(state["learner"])
+        learner.target.load_state_dict(net.state_dict())
+        replay = T.Replay(c)
+        replay.load_state_dict(state["replay"])
+        _, _, batch = replay.sample(np.random.default_rng(3), c.batch_size)
+        targets[double] = learner.td(batch)[2]
+    torch.testing.assert_close(targets[True], targets[False])
+
+
+def test_a_file_mixture_never_unlocks_and_resumes_only_on_its_own_files(tmp_path):
+    pool = _pool(tmp_path)
+    cfg = tiny(curriculum=False, train_files=str(pool), updates=4, checkpoint_every=2,
+               log_every=2, eval_every=0, episode_steps=16)
+    curriculum = T.Curriculum(cfg, T.training_pool(pool))
+    for _ in range(cfg.unlock_window):                # a file at 100 %: nothing to unlock
+        assert curriculum.record((2, "bay"), True) == []
+    run = T.train(cfg, out=tmp_path / "run", progress=False, echo=lambda s: None)
+    maps, starts, goals = E.load_instances(pool / "bay.npz")
+    E.save_instances(pool / "bay.npz", maps[::-1], starts[::-1], goals[::-1])
+    with pytest.raises(ValueError, match="the files differ from those the checkpoint"):
+        T.resume(run["out"], updates=6, progress=False, echo=lambda s: None)
