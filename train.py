@@ -788,11 +788,7 @@ def training_pool(path) -> list:
     except (OSError, ValueError) as err:
         raise type(err)(f"--train-files {err}") from None
     for name, maps, starts, goals in pool:
-        for k in range(len(maps)):
-            try:
-                GridEnv(maps[k], starts[k], goals[k])
-            except ValueError as err:
-                raise ValueError(f"--train-files: {name} instance {k}: {err}") from None
+        evaluate.make_envs(maps, starts, goals, 1, where=f"--train-files: {name}")
     return pool
 
 
@@ -976,8 +972,7 @@ def summarize(interval: dict, learner: Learner, curriculum: Curriculum, counters
                   else (s[0], s[1]))
     label = lambda n, L: f"{n}x{L}" if isinstance(L, int) else f"{L}"  # noqa: E731 (a file)
     per_setting = " ".join(f"{label(n, L)}:{v:.2f}" for (n, L), v in sorted(
-        curriculum.success().items(), key=lambda kv: (str(kv[0][1]), kv[0][0]))
-        if not math.isnan(v))
+        curriculum.success().items(), key=lambda kv: (kv[0][1], kv[0][0])) if not math.isnan(v))
     return dict(update=learner.updates, env_steps=counters["env_steps"],
                 agent_steps=counters["agent_steps"], episodes=counters["episodes"],
                 wall_s=round(counters["wall_s"], 1),

@@ -29,7 +29,7 @@ import env
 import evaluate
 import model
 from experiments import coop_maps, stats
-from experiments.runner import ROOT, cli, seeds_arg, split_seeds, train_run  # noqa: F401
+from experiments.runner import ROOT, cli, split_seeds, train_run
 
 RESULTS = ROOT / "results" / "coop"
 STEPS = 64

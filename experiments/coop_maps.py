@@ -170,7 +170,6 @@ def optimum(obstacles, starts, goals, marked=None, limit: int = 64) -> dict:
         raise ValueError(f"optimum searches two agents, got {len(starts)}")
     H, W = grid.shape
     special = np.zeros((2, H, W), bool) if marked is None else np.asarray(marked, bool)
-    give_way = None if marked is None else True
     joint = np.stack(np.meshgrid(np.arange(5), np.arange(5), indexing="ij"), -1).reshape(25, 2)
     # state: positions (2, 2) and who first stood on a give-way cell: 2 nobody, 0, 1, 3 both
     pos, who = starts[None], np.array([2])
@@ -189,7 +188,7 @@ def optimum(obstacles, starts, goals, marked=None, limit: int = 64) -> dict:
                 found[k] = t
         if found["makespan"] is None and done.any():
             found["makespan"] = t
-        if found["makespan"] is not None and (give_way is None or (
+        if found["makespan"] is not None and (marked is None or (
                 found[0] is not None and found[1] is not None)):
             break
         keys = np.c_[nxt.reshape(-1, 4), w]

@@ -473,7 +473,7 @@ def test_instance_files_are_checked_before_training(tmp_path):
     maps, starts, goals = E.load_instances(pool / "small.npz")
     starts[3, 1] = starts[3, 0]                       # two agents on one start
     E.save_instances(pool / "small.npz", maps, starts, goals)
-    with pytest.raises(ValueError, match=r"--train-files: small instance 3: agents 0 and 1 share the start"):
+    with pytest.raises(ValueError, match=r"--train-files: small: instance 3: agents 0 and 1 share the start"):
         T.train(tiny(curriculum=False, train_files=str(pool)), out=tmp_path / "r",
                 progress=False, echo=lambda s: None)
     with pytest.raises(ValueError, match="needs --no-curriculum"):
