@@ -5,6 +5,8 @@ DHC rewards: the paper's method on the smallest cases, one lever at a time.
     python -m experiments.small_iql list                      # the runs and their flags
     python -m experiments.small_iql run NAME [NAME ...] [--seeds 0,1]
     python -m experiments.small_iql table                     # results/small_iql.csv + markdown
+    python -m experiments.small_iql offline runs/small_iql/act64_s0 [LEARNER ...]
+                              # the learner alone on that run's frozen replay: small_iql_offline.csv
 
 Every run: 1 thread, acting and learning in turn (--no-overlap: two runs side by
 side use both cores), greedy validation on 50 fixed 10x10 instances (seed 777,
@@ -13,6 +15,8 @@ results/small_iql/NAME_sSEED.csv, so the table survives the git-ignored runs/.
 """
 from __future__ import annotations
 
+import csv
+import io
 import sys
 
 import numpy as np
@@ -114,7 +118,68 @@ def table():
               f"| {r['curve']} | {r['every']} |")
 
 
+OFFLINE = {
+    # name: config changes of the learner that learns from the frozen replay
+    "schedule": {},
+    "lr-const": dict(lr=1e-3, lr_milestones=(1.0,)),
+    "lr3e-3": dict(lr=3e-3, lr_milestones=(1.0,)),
+    "batch128": dict(batch_size=128),
+    "target10": dict(target_every=10),
+    "uniform": dict(lr=1e-3, lr_milestones=(1.0,), prio_alpha=0.0),
+    "target200": dict(lr=1e-3, lr_milestones=(1.0,), target_every=200),
+}
+"""the learner alone: fresh weights on a finished run's replay, no new data"""
+
+
+def offline(run_dir, names, updates: int = 400, every: int = 50):
+    """Each OFFLINE learner (fresh weights, torch seed 0) trained `updates` times on the
+    replay frozen in RUN_DIR/checkpoint.pt (`run act64` makes the one docs §8.1 uses),
+    greedy validation every `every` updates; rows to results/small_iql_offline.csv."""
+    import dataclasses
+    import time
+
+    import torch
+    import train
+    torch.set_num_threads(1)
+    state = model.load_checkpoint(f"{run_dir}/checkpoint.pt")
+    base = train.Config.from_dict(state["config"]).check()
+    validation = evaluate.Validation(base)
+    rows = []
+    for name in names:
+        cfg = dataclasses.replace(base, updates=updates, **OFFLINE[name]).check()
+        torch.manual_seed(0)
+        learner = train.Learner(cfg, train.initial_network(cfg, "cpu", init=False), "cpu")
+        replay = train.Replay(cfg)
+        replay.load_state_dict(state["replay"])
+        if "prio_alpha" in OFFLINE[name]:
+            replay.priority[:] = 1.0
+        rng, t0, curve = np.random.default_rng(0), time.perf_counter(), []
+        for u in range(1, updates + 1):
+            learner.update(replay, rng)
+            if u % every == 0:
+                curve.append(validation(learner.net)[f"val{base.val_agents[0]}_success"])
+        episodes = list(replay.episodes)
+        rows.append(dict(learner=name, changes=str(OFFLINE[name]), run=str(run_dir),
+                         episodes=len(episodes), solved=sum(int(e.bootstrap[-1] == 0)
+                                                            for e in episodes),
+                         end_success=float(curve[-1]), seconds=round(time.perf_counter() - t0),
+                         curve=" ".join(f"{100 * c:.0f}" for c in curve)))
+        print(rows[-1], flush=True)
+    path = ROOT / "results" / "small_iql_offline.csv"
+    with open(path) if path.is_file() else io.StringIO() as f:       # other learners' rows stay
+        old = [r for r in csv.DictReader(f) if r["learner"] not in names]
+    model.write_csv_atomic(path, rows[0], old + rows)
+
+
 def main(argv: list):
+    if argv[:1] == ["offline"]:
+        if len(argv) < 2:
+            sys.exit("usage: python -m experiments.small_iql offline RUN_DIR [LEARNER ...] "
+                     f"(learners: {', '.join(OFFLINE)})")
+        unknown = [n for n in argv[2:] if n not in OFFLINE]
+        if unknown:
+            raise ValueError(f"unknown offline learners {unknown}; choose from {list(OFFLINE)}")
+        return offline(argv[1], argv[2:] or list(OFFLINE))
     if not argv or argv[0] not in ("list", "run", "table"):
         sys.exit(__doc__ + (f"\nunknown command {argv[0]!r}" if argv else ""))
     if argv[0] == "list":
