@@ -450,7 +450,7 @@ class Replay:
         self.priority, self.width = np.zeros(0), np.zeros(0, dtype=int)
         for e in state["episodes"]:
             self.add(Episode(**e))
-        self.priority = np.asarray(state["priority"], dtype=float)
+        self.priority = np.array(state["priority"], dtype=float)   # a copy: updates write into it
 
 
 # ============================================================== actors
