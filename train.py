@@ -142,6 +142,9 @@ class Config:
     double_q: bool = setting(False, ANY, "double DQN (van Hasselt et al. 2016): the online "
                              "network picks the bootstrap action, the target network values it "
                              "(DHC and CoRS: plain max)")
+    mc_bound: bool = setting(False, ANY, "TD targets raised to the discounted return the "
+                             "episode went on to get, where it terminated: a lower bound of Q* "
+                             "(He et al. 2017, optimality tightening; DHC and CoRS: none)")
     target_every: int = setting(50, ge(1), "updates between target-network copies (DHC: 2000)")
     updates: int = setting(8000, ge(0), "length of the run in learner updates (paper: 500k)")
     # -- the demonstration prior (DQfD's large-margin loss; not in the paper)
@@ -328,10 +331,22 @@ class Episode:
     horizon: np.ndarray     # (L,) int: m = min(n_step, L - t), where the bootstrap obs is
     view_shape: tuple
     expert: np.ndarray = None   # (L, n) uint8: bit a set where the prior's expert approves action a
+    floor: np.ndarray = None    # (L, n) float32: return-to-go of a terminated episode (--mc-bound)
 
     @property
     def steps(self):
         return len(self.actions)
+
+
+def return_to_go(rewards: np.ndarray, gamma: float) -> np.ndarray:
+    """(L, n) G_t = sum_{l >= 0} gamma^l r_{t+l} of an episode that terminated at L: the return
+    its actions went on to get, so Q*(o_t, a_t) >= G_t where the world is deterministic."""
+    out = np.zeros_like(rewards, dtype=np.float32)
+    g = np.zeros(rewards.shape[1:], np.float64)
+    for t in range(len(rewards) - 1, -1, -1):
+        g = rewards[t] + gamma * g
+        out[t] = g
+    return out
 
 
 def n_step_targets(rewards: np.ndarray, terminated: bool, n_step: int, gamma: float):
@@ -421,6 +436,7 @@ class Replay:
         bootstrap = np.zeros((S, N), np.float32)
         boot_at = np.zeros((S, N), np.int64)
         expert = np.zeros((S, N), np.uint8)        # 0: no label
+        floor = np.full((S, N), -np.inf, np.float32)   # no bound
         hidden = np.zeros((N, first.hidden.shape[2]), np.float32)
         for ep, (lo, hi, k), cols, (t, kt) in self.window(chunks):
             obs[k, cols] = ep.obs[lo:hi]
@@ -435,11 +451,13 @@ class Replay:
             boot_at[kt, cols] = (kt + ep.horizon[t])[:, None]
             if ep.expert is not None:
                 expert[kt, cols] = ep.expert[t]
+            if ep.floor is not None:
+                floor[kt, cols] = ep.floor[t]
         view = first.view_shape
         obs = np.unpackbits(obs, axis=-1, count=int(np.prod(view))).reshape(S, N, *view)
         return dict(obs=obs, comm=comm, valid=valid, trained=trained, actions=actions,
                     returns=returns, bootstrap=bootstrap, boot_at=boot_at, hidden=hidden,
-                    expert=expert, agents=np.array([ep.actions.shape[1] for ep, _ in chunks]))
+                    expert=expert, floor=floor, agents=np.array([ep.actions.shape[1] for ep, _ in chunks]))
 
     def state_dict(self):
         return {"episodes": [dataclasses.asdict(e) for e in self.episodes],
@@ -599,7 +617,8 @@ class Actors:
             hidden=hidden.astype(np.float16), comm=np.stack(rec["comm"] + [near]).astype(np.int8),
             actions=np.stack(rec["actions"]).astype(np.int8), returns=returns,
             bootstrap=bootstrap, horizon=horizon, view_shape=obs.shape[2:],
-            expert=np.stack(rec["expert"]) if rec["expert"] else None)
+            expert=np.stack(rec["expert"]) if rec["expert"] else None,
+            floor=return_to_go(rewards, cfg.gamma) if cfg.mc_bound and terminated else None)
 
     def _finish(self, s: dict, terminated: bool, replay: Replay, demo: bool) -> dict:
         replay.add(self.episode(s, terminated))
@@ -716,6 +735,7 @@ class Learner:
             else:
                 best_next = q_next.max(-1).values.gather(0, t["boot_at"])          # (S, N)
             y = (t["returns"] + t["bootstrap"] * best_next)[B:B + T]               # (T, N)
+            y = torch.maximum(y, t["floor"][B:B + T])                             # --mc-bound
         q, _ = self.net.sequence(obs[B:B + T], h, comm[B:B + T], valid[B:B + T])  # (T, N, 5)
         q_taken = q.gather(-1, t["actions"][B:B + T, :, None])[..., 0]            # (T, N)
         return (q, q_taken, y, t["trained"][B:B + T].float(), obs[B:B + T], t["expert"][B:B + T])

@@ -7,6 +7,8 @@ DHC rewards: the paper's method on the smallest cases, one lever at a time.
     python -m experiments.small_iql table                     # results/small_iql.csv + markdown
     python -m experiments.small_iql offline runs/small_iql/act64_s0 [LEARNER ...]
                               # the learner alone on that run's frozen replay: small_iql_offline.csv
+    python -m experiments.small_iql stalls POLICY             # where its greedy episodes fail, and why
+    python -m experiments.small_iql compare A B               # run B against run A, paired by seed
 
 Every run: 1 thread, acting and learning in turn (--no-overlap: two runs side by
 side use both cores), greedy validation on 50 fixed 10x10 instances (seed 777,
@@ -20,7 +22,9 @@ import io
 import sys
 
 import numpy as np
+import torch
 
+import env
 import evaluate
 import model
 from experiments.runner import ROOT, cli, split_seeds, train_run
@@ -58,6 +62,18 @@ RUNS = {
                         ACT16_LR + ["--updates", "800", "--eval-every", "100", "--double-q"]),
     "act16-lr-gamma95": ("discount on top of act16-lr", "0.95 (was 0.99), 800 updates",
                          ACT16_LR + ["--updates", "800", "--eval-every", "100", "--gamma", "0.95"]),
+    "act16-lr3e-3": ("learning rate on top of act16-lr", "3e-3 constant (was 1e-3), 2000 updates",
+                     ACT16_LR + ["--updates", "2000", "--eval-every", "100", "--lr", "3e-3"]),
+    "act16-lr-mc": ("return bound on top of act16-lr", "--mc-bound (off), 2000 updates",
+                    ACT16_LR + ["--updates", "2000", "--eval-every", "100", "--mc-bound"]),
+    "act16-2000": ("lr schedule on act16, stretched", "1e-3 halved at 50 and 80 %, 2000 updates",
+                   ["--agent-steps-per-update", "16", "--updates", "2000", "--eval-every", "100"]),
+    "act16-lr-gamma95-long": ("discount on top of act16-lr, longer", "0.95, 2000 updates",
+                              ACT16_LR + ["--updates", "2000", "--eval-every", "100",
+                                          "--gamma", "0.95"]),
+    "act16-lr-b128": ("batch on top of act16-lr", "128 agent-sequences (was 32), 2000 updates",
+                      ACT16_LR + ["--updates", "2000", "--eval-every", "100", "--batch-size",
+                                  "128"]),
     "act16-lr-small": ("network size on top of act16-lr", "8 channels, hidden 32, 800 updates",
                        ACT16_LR + ["--updates", "800", "--eval-every", "100", "--channels", "8",
                                    "--hidden", "32"]),
@@ -138,7 +154,6 @@ def offline(run_dir, names, updates: int = 400, every: int = 50):
     import dataclasses
     import time
 
-    import torch
     import train
     torch.set_num_threads(1)
     state = model.load_checkpoint(f"{run_dir}/checkpoint.pt")
@@ -171,7 +186,109 @@ def offline(run_dir, names, updates: int = 400, every: int = 50):
     model.write_csv_atomic(path, rows[0], old + rows)
 
 
+def endpoint(name: str, seed: int, last: int = 5) -> float:
+    """A run's mean greedy validation success over its last `last` validations (at 100-update
+    spacing: updates 1600-2000 of a 2000-update run): steadier than one validation."""
+    log = evaluate.read_log(RESULTS / f"{name}_s{seed}.csv")
+    success = log["val1_success"][np.isfinite(log["val1_success"])]
+    if len(success) < last:
+        raise ValueError(f"{name} seed {seed} has {len(success)} validations, fewer than {last}")
+    return float(success[-last:].mean())
+
+
+def compare(a: str, b: str):
+    """Run B against run A over the seeds both have: the endpoint per seed, the paired mean
+    difference B - A with its 95 % t interval and sign-flip p (stats.paired_seeds)."""
+    from experiments import stats
+    seeds = sorted({s for n, s in done() if n == a} & {s for n, s in done() if n == b})
+    if len(seeds) < 2:
+        raise ValueError(f"{a} and {b} share {len(seeds)} seeds; a paired comparison needs 2")
+    ea, eb = [endpoint(a, s) for s in seeds], [endpoint(b, s) for s in seeds]
+    print(f"| seed | {a} | {b} | difference |\n|---|---|---|---|")
+    for s, x, y in zip(seeds, ea, eb):
+        print(f"| {s} | {100 * x:.1f} % | {100 * y:.1f} % | {100 * (y - x):+.1f} |")
+    r = stats.paired_seeds(ea, eb)
+    print(f"{b} - {a}: {100 * r['mean_diff']:+.1f} points over {r['seeds']} seeds, 95 % interval "
+          f"{100 * r['ci_low']:+.1f} to {100 * r['ci_high']:+.1f}, sign-flip p = {r['p']:.3f}")
+    return r
+
+
+def optimal_q(d, gamma: float = 0.99, rewards=None):
+    """(Q* of the best move, Q* of standing still) of one agent alone at BFS distance d >= 1
+    from its goal, under Table I's rewards: d - 1 moves towards it, then the finish."""
+    r = rewards or env.Rewards()
+    d = np.asarray(d, float)
+    value = r.move_toward * (1 - gamma ** (d - 1)) / (1 - gamma) + gamma ** (d - 1) * r.finish
+    return value, r.stay_off_goal + gamma * value
+
+
+@torch.no_grad()
+def stalls(path, instances: int = 50, seed: int = 777, max_steps: int = 256):
+    """The policy at POLICY greedy on the rung's validation instances (one agent, 10x10, the
+    same 50 as the runs' curve): how its failed episodes end (standing still or looping), the
+    greedy step beside the shortening moves at every state it visits, and, where it stands
+    still, the learned Q(stay) - Q(best shortening move) against Q*'s (optimal_q)."""
+    policy = model.load_policy(path)[0]
+    maps, starts, goals = env.generate_instances(10, 1, instances, env.TESTSET_DENSITY, seed)
+    fresh = lambda: evaluate.make_envs(maps, starts, goals, max_steps)     # noqa: E731
+    for label, kw in (("greedy (the test protocol)", {}), ("stall escape after 4 steps",
+                                                           dict(escape=4))):
+        print(f"{label}: {evaluate.run_envs(fresh(), policy, **kw).solved.mean():.0%} solved")
+    envs = fresh()
+    hidden = policy.initial_hidden(len(envs))
+    no_one = np.full((len(envs), policy.config.comm_agents), -1)
+    trail, qs, heur, dist = [], [], [], []
+    for _ in range(max_steps):
+        obs = np.stack([e.observe()[0] for e in envs])
+        q, hidden = policy.step(torch.from_numpy(obs).float(), hidden, torch.from_numpy(no_one))
+        pos = np.stack([e.positions[0] for e in envs])
+        trail.append(pos)
+        qs.append(q.numpy())
+        heur.append(obs[:, 2:, policy.config.obs_radius, policy.config.obs_radius])
+        dist.append([e.dist[0][tuple(p)] for e, p in zip(envs, pos)])
+        for e, a in zip(envs, q.argmax(1).numpy()):
+            if not e.done:
+                e.step(np.array([a]))
+    trail, qs, heur, dist = map(np.stack, (trail, qs, heur, dist))      # (T, B, ...)
+    solved = np.array([e.done and (e.positions == e.goals).all() for e in envs])
+    first = np.zeros(dist.shape, bool)                # each cell's first visit, off the goal
+    for k in range(len(envs)):
+        seen = set()
+        for t, p in enumerate(map(tuple, trail[:, k])):
+            first[t, k] = dist[t, k] > 0 and p not in seen
+            seen.add(p)
+    greedy = qs.argmax(-1)
+    shortening = np.concatenate([np.zeros((*heur.shape[:2], 1), bool), heur], -1)   # (T, B, 5)
+    wrong = first & ~np.take_along_axis(shortening, greedy[..., None], -1)[..., 0]
+    print(f"cells visited off the goal (first visits): {first.sum()}; greedy step not a "
+          f"shortening move at {wrong.sum()} ({wrong.sum() / first.sum():.1%}), "
+          f"standing still at {(wrong & (greedy == 0)).sum()}")
+    rows = []
+    for k in np.flatnonzero(~solved):
+        cells = len({tuple(p) for p in trail[-50:, k]})
+        d = int(dist[-1, k])
+        best = qs[-1, k, 1:][heur[-1, k]].max()
+        q_gap = best - qs[-1, k, 0]
+        best_star, stay_star = optimal_q(d)
+        rows.append((k, "stands still" if cells == 1 else f"loops over {cells} cells", d,
+                     qs[-1, k, 0], best, q_gap, best_star - stay_star))
+    print(f"failed: {len(rows)} of {len(envs)}")
+    print("| instance | how it ends | distance left | Q(stay) | Q(best shortening move) "
+          "| learned gap | Q* gap |")
+    print("|---|---|---|---|---|---|---|")
+    for k, how, d, q0, qb, g, g_star in rows:
+        print(f"| {k} | {how} | {d} | {q0:.3f} | {qb:.3f} | {g:+.3f} | {g_star:+.3f} |")
+
+
 def main(argv: list):
+    if argv[:1] == ["compare"]:
+        if len(argv) != 3 or not all(n in RUNS for n in argv[1:]):
+            sys.exit("usage: python -m experiments.small_iql compare A B (two names of `list`)")
+        return compare(*argv[1:])
+    if argv[:1] == ["stalls"]:
+        if len(argv) != 2:
+            sys.exit("usage: python -m experiments.small_iql stalls POLICY")
+        return stalls(argv[1])
     if argv[:1] == ["offline"]:
         if len(argv) < 2:
             sys.exit("usage: python -m experiments.small_iql offline RUN_DIR [LEARNER ...] "

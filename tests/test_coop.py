@@ -86,3 +86,21 @@ def test_stored_references_are_what_the_code_computes():
             coop_maps.should_give_way(name, m, s, g) for m, s, g in first]
         assert stored[name]["optimum"][:40] == [coop_maps.optimum(m, s, g)["makespan"]
                                                 for m, s, g in first]
+
+
+def test_optimal_q_of_one_agent_by_hand():
+    from experiments import small_iql
+    best, stay = small_iql.optimal_q([1, 2], gamma=0.99)
+    np.testing.assert_allclose(best, [3.0, -0.070 + 0.99 * 3.0])
+    np.testing.assert_allclose(stay, [-0.075 + 0.99 * 3.0, -0.075 + 0.99 * (-0.070 + 0.99 * 3.0)])
+
+
+def test_stalls_of_the_stored_first_rung_policy(capsys):
+    """docs/experiments.md §8.1 quotes these lines of `small_iql stalls`."""
+    from experiments import small_iql
+    small_iql.stalls(small_iql.RESULTS / "policies" / "act16-lr-long_s0.pt")
+    out = capsys.readouterr().out
+    assert "greedy (the test protocol): 76% solved" in out
+    assert "stall escape after 4 steps: 90% solved" in out
+    assert "failed: 12 of 50" in out
+    assert out.count("stands still") == 7

@@ -100,6 +100,37 @@ def test_n_step_targets():
     np.testing.assert_allclose(boot, [0.25, 0.25, 0.5])         # truncated: bootstrap
 
 
+def test_return_to_go_is_the_discounted_sum_to_the_end():
+    r = np.array([[-0.07, 0.0], [-0.07, -0.5], [3.0, 3.0]], dtype=np.float32)
+    g = T.return_to_go(r, gamma=0.5)
+    np.testing.assert_allclose(g[:, 0], [-0.07 - 0.035 + 0.75, -0.07 + 1.5, 3.0], rtol=1e-6)
+    np.testing.assert_allclose(g[:, 1], [-0.25 + 0.75, -0.5 + 1.5, 3.0], rtol=1e-6)
+
+
+def test_mc_bound_raises_targets_only_of_terminated_episodes(tmp_path):
+    """--mc-bound: y = max(n-step target, return-to-go) on steps of episodes that reached
+    their goals; truncated episodes carry no bound; without the flag nothing changes."""
+    cfg = tiny(updates=4, checkpoint_every=2, log_every=2, eval_every=0, mc_bound=True)
+    run = T.train(cfg, out=tmp_path / "run", progress=False, echo=lambda s: None)
+    state = T.load_checkpoint(run["out"] / "checkpoint.pt")
+    replay = T.Replay(cfg)
+    replay.load_state_dict(state["replay"])
+    ends = [e.bootstrap[-1] == 0 for e in replay.episodes]
+    assert any(ends) and not all(ends)
+    for e, ended in zip(replay.episodes, ends):
+        assert (e.floor is not None) == ended
+    learner = T.Learner(cfg, T.initial_network(cfg, "cpu", init=False), "cpu")
+    learner.load_state_dict(state["learner"])
+    _, _, batch = replay.sample(np.random.default_rng(0), cfg.batch_size)
+    y = learner.td(batch)[2]
+    plain = T.Learner(dataclasses.replace(cfg, mc_bound=False), learner.net, "cpu")
+    plain.target.load_state_dict(learner.target.state_dict())
+    y0 = plain.td(dict(batch, floor=np.full_like(batch["floor"], -np.inf)))[2]
+    floor = torch.from_numpy(batch["floor"][cfg.burn_in:cfg.burn_in + cfg.seq_len])
+    torch.testing.assert_close(y, torch.maximum(y0, floor))
+    assert (y > y0).any()
+
+
 def test_curriculum_unlocks_neighbours():
     cfg = T.make_config("smoke", unlock_window=4, max_agents=3, max_size=15)
     cur = T.Curriculum(cfg)
