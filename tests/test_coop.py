@@ -104,3 +104,13 @@ def test_stalls_of_the_stored_first_rung_policy(capsys):
     assert "stall escape after 4 steps: 90% solved" in out
     assert "failed: 12 of 50" in out
     assert out.count("stands still") == 7
+
+
+def test_compare_pairs_the_stored_first_rung_seeds(capsys):
+    """docs/experiments.md §8.1's gamma table: the stored logs give its numbers."""
+    from experiments import small_iql
+    r = small_iql.compare("act16-lr-long", "act16-lr-gamma95-long")
+    assert r["seeds"] == 6
+    assert "+9.2 points over 6 seeds, 95 % interval +3.8 to +14.6" in capsys.readouterr().out
+    with pytest.raises(ValueError, match="share 1 seeds"):
+        small_iql.compare("act16-lr-long", "act16-lr-nstep8")
