@@ -457,7 +457,8 @@ class Replay:
         obs = np.unpackbits(obs, axis=-1, count=int(np.prod(view))).reshape(S, N, *view)
         return dict(obs=obs, comm=comm, valid=valid, trained=trained, actions=actions,
                     returns=returns, bootstrap=bootstrap, boot_at=boot_at, hidden=hidden,
-                    expert=expert, floor=floor, agents=np.array([ep.actions.shape[1] for ep, _ in chunks]))
+                    expert=expert, floor=floor,
+                    agents=np.array([ep.actions.shape[1] for ep, _ in chunks]))
 
     def state_dict(self):
         return {"episodes": [dataclasses.asdict(e) for e in self.episodes],
@@ -735,7 +736,8 @@ class Learner:
             else:
                 best_next = q_next.max(-1).values.gather(0, t["boot_at"])          # (S, N)
             y = (t["returns"] + t["bootstrap"] * best_next)[B:B + T]               # (T, N)
-            y = torch.maximum(y, t["floor"][B:B + T])                             # --mc-bound
+            if cfg.mc_bound:
+                y = torch.maximum(y, t["floor"][B:B + T])
         q, _ = self.net.sequence(obs[B:B + T], h, comm[B:B + T], valid[B:B + T])  # (T, N, 5)
         q_taken = q.gather(-1, t["actions"][B:B + T, :, None])[..., 0]            # (T, N)
         return (q, q_taken, y, t["trained"][B:B + T].float(), obs[B:B + T], t["expert"][B:B + T])

@@ -27,6 +27,7 @@ import torch
 import env
 import evaluate
 import model
+from experiments import stats
 from experiments.runner import ROOT, cli, split_seeds, train_run
 
 RESULTS = ROOT / "results" / "small_iql"
@@ -41,6 +42,13 @@ BASE = ["--prior", "none", "--demo-envs", "0", "--term", "none", "--start-agents
         "--checkpoint-every", "100", "--threads", "1", "--no-overlap"]
 ACT16_LR = ["--agent-steps-per-update", "16", "--lr", "1e-3", "--lr-milestones", "1"]
 """the replay ratio that helped, with a constant learning rate: the base of the later levers"""
+
+
+def on_act16_lr(updates: int, *flags) -> list:
+    """A lever on top of ACT16_LR, `updates` long, validated every 100 updates."""
+    return ACT16_LR + ["--updates", str(updates), "--eval-every", "100", *flags]
+
+
 RUNS = {
     # name: (lever, value, flags on top of BASE)
     "base": ("none (the issue's command)", "-", []),
@@ -51,32 +59,29 @@ RUNS = {
     "act16": ("agent-steps per update", "16 (was 400): one step of the 16 envs",
               ["--agent-steps-per-update", "16"]),
     "act16-lr-long": ("agent-steps 16 + constant lr 1e-3, longer", "2000 updates",
-                      ACT16_LR + ["--updates", "2000", "--eval-every", "100"]),
+                      on_act16_lr(2000)),
     "act16-lr-nstep8": ("n-step on top of act16-lr", "8 (was 2), 800 updates",
-                        ACT16_LR + ["--updates", "800", "--eval-every", "100", "--n-step", "8"]),
+                        on_act16_lr(800, "--n-step", "8")),
     "act16-lr-nstep16": ("n-step on top of act16-lr", "16 (was 2), 800 updates",
-                         ACT16_LR + ["--updates", "800", "--eval-every", "100", "--n-step", "16"]),
+                         on_act16_lr(800, "--n-step", "16")),
     "act16-lr-4000": ("act16-lr-long, twice as long", "4000 updates",
-                      ACT16_LR + ["--updates", "4000", "--eval-every", "100"]),
+                      on_act16_lr(4000)),
     "act16-lr-double": ("double DQN on top of act16-lr", "on, 800 updates",
-                        ACT16_LR + ["--updates", "800", "--eval-every", "100", "--double-q"]),
+                        on_act16_lr(800, "--double-q")),
     "act16-lr-gamma95": ("discount on top of act16-lr", "0.95 (was 0.99), 800 updates",
-                         ACT16_LR + ["--updates", "800", "--eval-every", "100", "--gamma", "0.95"]),
+                         on_act16_lr(800, "--gamma", "0.95")),
     "act16-lr3e-3": ("learning rate on top of act16-lr", "3e-3 constant (was 1e-3), 2000 updates",
-                     ACT16_LR + ["--updates", "2000", "--eval-every", "100", "--lr", "3e-3"]),
+                     on_act16_lr(2000, "--lr", "3e-3")),
     "act16-lr-mc": ("return bound on top of act16-lr", "--mc-bound (off), 2000 updates",
-                    ACT16_LR + ["--updates", "2000", "--eval-every", "100", "--mc-bound"]),
+                    on_act16_lr(2000, "--mc-bound")),
     "act16-2000": ("lr schedule on act16, stretched", "1e-3 halved at 50 and 80 %, 2000 updates",
                    ["--agent-steps-per-update", "16", "--updates", "2000", "--eval-every", "100"]),
     "act16-lr-gamma95-long": ("discount on top of act16-lr, longer", "0.95, 2000 updates",
-                              ACT16_LR + ["--updates", "2000", "--eval-every", "100",
-                                          "--gamma", "0.95"]),
+                              on_act16_lr(2000, "--gamma", "0.95")),
     "act16-lr-b128": ("batch on top of act16-lr", "128 agent-sequences (was 32), 2000 updates",
-                      ACT16_LR + ["--updates", "2000", "--eval-every", "100", "--batch-size",
-                                  "128"]),
+                      on_act16_lr(2000, "--batch-size", "128")),
     "act16-lr-small": ("network size on top of act16-lr", "8 channels, hidden 32, 800 updates",
-                       ACT16_LR + ["--updates", "800", "--eval-every", "100", "--channels", "8",
-                                   "--hidden", "32"]),
+                       on_act16_lr(800, "--channels", "8", "--hidden", "32")),
     "sink": ("several at once", "act 32, n-step 8, gamma 0.95, target 20",
              ["--agent-steps-per-update", "32", "--n-step", "8", "--gamma", "0.95",
               "--target-every", "20"]),
@@ -199,8 +204,8 @@ def endpoint(name: str, seed: int, last: int = 5) -> float:
 def compare(a: str, b: str):
     """Run B against run A over the seeds both have: the endpoint per seed, the paired mean
     difference B - A with its 95 % t interval and sign-flip p (stats.paired_seeds)."""
-    from experiments import stats
-    seeds = sorted({s for n, s in done() if n == a} & {s for n, s in done() if n == b})
+    runs = done()
+    seeds = sorted({s for n, s in runs if n == a} & {s for n, s in runs if n == b})
     if len(seeds) < 2:
         raise ValueError(f"{a} and {b} share {len(seeds)} seeds; a paired comparison needs 2")
     ea, eb = [endpoint(a, s) for s in seeds], [endpoint(b, s) for s in seeds]
@@ -231,9 +236,6 @@ def stalls(path, instances: int = 50, seed: int = 777, max_steps: int = 256):
     policy = model.load_policy(path)[0]
     maps, starts, goals = env.generate_instances(10, 1, instances, env.TESTSET_DENSITY, seed)
     fresh = lambda: evaluate.make_envs(maps, starts, goals, max_steps)     # noqa: E731
-    for label, kw in (("greedy (the test protocol)", {}), ("stall escape after 4 steps",
-                                                           dict(escape=4))):
-        print(f"{label}: {evaluate.run_envs(fresh(), policy, **kw).solved.mean():.0%} solved")
     envs = fresh()
     hidden = policy.initial_hidden(len(envs))
     no_one = np.full((len(envs), policy.config.comm_agents), -1)
@@ -251,6 +253,9 @@ def stalls(path, instances: int = 50, seed: int = 777, max_steps: int = 256):
                 e.step(np.array([a]))
     trail, qs, heur, dist = map(np.stack, (trail, qs, heur, dist))      # (T, B, ...)
     solved = np.array([e.done and (e.positions == e.goals).all() for e in envs])
+    print(f"greedy (the test protocol): {solved.mean():.0%} solved")
+    print(f"stall escape after 4 steps: "
+          f"{evaluate.run_envs(fresh(), policy, escape=4).solved.mean():.0%} solved")
     first = np.zeros(dist.shape, bool)                # each cell's first visit, off the goal
     for k in range(len(envs)):
         seen = set()
