@@ -146,6 +146,10 @@ class Config:
                              "episode went on to get, where it terminated: a lower bound of Q* "
                              "(He et al. 2017, optimality tightening; DHC and CoRS: none)")
     target_every: int = setting(50, ge(1), "updates between target-network copies (DHC: 2000)")
+    ema: float = setting(0.0, (lambda v: 0 <= v < 1, "in [0, 1)"), "a Polyak average of the "
+                         "online weights, w <- ema * w + (1 - ema) * online after every update, "
+                         "is what validation plays and policy.pt holds (0: the online weights; "
+                         "DHC and CoRS: none). Acting and the TD targets are unchanged")
     updates: int = setting(8000, ge(0), "length of the run in learner updates (paper: 500k)")
     # -- the demonstration prior (DQfD's large-margin loss; not in the paper)
     prior: str = setting("none", one_of(("none", "greedy", "pibt")), "expert whose moves a "
@@ -677,6 +681,16 @@ class Learner:
         milestones = [int(f * cfg.updates) for f in cfg.lr_milestones]
         self.sched = torch.optim.lr_scheduler.MultiStepLR(self.opt, milestones, gamma=0.5)
         self.updates = 0
+        self.average = None
+        if cfg.ema > 0:
+            self.average = Network(net.config).to(device).set_precision(net.precision)
+            self.average.load_state_dict(net.state_dict())
+            self.average.requires_grad_(False)
+
+    @property
+    def policy(self) -> Network:
+        """The weights validation plays and policy.pt holds: the average with --ema."""
+        return self.net if self.average is None else self.average
 
     def update(self, replay: Replay, rng: np.random.Generator) -> dict:
         """One step on a batch drawn from `replay` by priority; its chunks'
@@ -706,6 +720,13 @@ class Learner:
         self.opt.step()
         self.sched.step()
         self.updates += 1
+        if self.average is not None:                        # Polyak averaging of the weights
+            with torch.no_grad():
+                for a, w in zip(self.average.state_dict().values(), self.net.state_dict().values()):
+                    if a.is_floating_point():
+                        a.lerp_(w, 1 - cfg.ema)
+                    else:
+                        a.copy_(w)
         if self.updates % cfg.target_every == 0:
             self.target.load_state_dict(self.net.state_dict())
         # chunk priorities from |td| over each chunk's agents and steps
@@ -743,9 +764,12 @@ class Learner:
         return (q, q_taken, y, t["trained"][B:B + T].float(), obs[B:B + T], t["expert"][B:B + T])
 
     def state_dict(self):
-        return {"net": self.net.state_dict(), "target": self.target.state_dict(),
-                "opt": self.opt.state_dict(), "sched": self.sched.state_dict(),
-                "updates": self.updates}
+        state = {"net": self.net.state_dict(), "target": self.target.state_dict(),
+                 "opt": self.opt.state_dict(), "sched": self.sched.state_dict(),
+                 "updates": self.updates}
+        if self.average is not None:
+            state["average"] = self.average.state_dict()
+        return state
 
     def load_state_dict(self, state):
         self.net.load_state_dict(state["net"])
@@ -753,6 +777,8 @@ class Learner:
         self.opt.load_state_dict(state["opt"])
         self.sched.load_state_dict(state["sched"])
         self.updates = state["updates"]
+        if self.average is not None:            # a checkpoint from before --ema: start from net
+            self.average.load_state_dict(state.get("average", state["net"]))
 
 
 # ============================================================== the demonstration prior
@@ -920,7 +946,8 @@ def train(cfg: Config | None = None, out=None, progress: bool = True, echo=None,
                          "pool": pool_fingerprint(pool) if pool else None,
                          "torch_rng": torch.get_rng_state()},
                         out / "checkpoint.pt")
-            save_atomic(policy_state(net, dataclasses.asdict(cfg), counters), out / "policy.pt")
+            save_atomic(policy_state(learner.policy, dataclasses.asdict(cfg), counters),
+                        out / "policy.pt")
             LAST_CHECKPOINT.update(path=out / "checkpoint.pt", updates=learner.updates, out=out)
 
         bar = tqdm(total=cfg.updates, initial=learner.updates, disable=not progress,
@@ -966,7 +993,7 @@ def train(cfg: Config | None = None, out=None, progress: bool = True, echo=None,
                 if validation and (learner.updates % cfg.eval_every == 0
                                    or learner.updates == cfg.updates):
                     t0 = time.perf_counter()
-                    row.update(validation(net))
+                    row.update(validation(learner.policy))
                     row["val_s"] = time.perf_counter() - t0
                     counters["wall_s"] = wall_at_start + time.perf_counter() - started
                     row["wall_s"] = round(counters["wall_s"], 1)

@@ -6,6 +6,11 @@ the reward the only difference between the arms, paired by seed.
     python -m experiments.coop run ARM [ARM ...] --seeds 0-9
     python -m experiments.coop fresh ARM --seeds 0-2   # the same policies on unseen instances
     python -m experiments.coop table               # results/coop.csv, coop_paired.csv + markdown
+    python -m experiments.coop bay ARM [ARM ...] --seeds 0-9   # the bay study (bay alone)
+    python -m experiments.coop bay-table           # results/coop_bay.csv, coop_bay_paired.csv
+    python -m experiments.coop pilot ARM [ARM ...] --seeds 100 [--name NAME] [-- FLAG ...]
+        # the recipe (and train.py FLAGs after --) tried, never a result of the comparison:
+        # its validation log results/coop/pilots/NAME_ARM_sSEED.csv (NAME: "pilot")
 
 Arms: none (plain DHC rewards), average (Eq. 2) and max (Eq. 5), each with
 alpha 0.1675 and 0.5. Seed s trains every arm from the same initial weights
@@ -33,6 +38,9 @@ from experiments.runner import ROOT, cli, split_seeds, train_run
 
 RESULTS = ROOT / "results" / "coop"
 STEPS = 64
+START = "results/small_iql/policies/two-gamma95-init-ep64_s0.pt"
+"""the second rung's policy (two agents on 10x10, docs/experiments.md §8.1): every arm and seed
+starts from these weights, so the arms differ only in what the rewards teach after it"""
 """the benchmark's episode limit, in training, validation and the table (4x the longest
 optimum or lower bound, 16 steps on rand12)"""
 RECIPE = ["--preset", "cpu", "--prior", "none", "--demo-envs", "0", "--no-curriculum",
@@ -41,8 +49,9 @@ RECIPE = ["--preset", "cpu", "--prior", "none", "--demo-envs", "0", "--no-curric
           "--learning-starts", "5000", "--batch-size", "32", "--agent-steps-per-update", "16",
           "--lr", "1e-3", "--lr-milestones", "1", "--updates", "1500",
           "--eval-every", "250", "--log-every", "25", "--checkpoint-every", "250",
-          "--threads", "1", "--no-overlap"]
-"""the small-map IQL recipe of docs/experiments.md §8.1 (experiments/small_iql.py)"""
+          "--gamma", "0.95", "--init", START, "--threads", "1", "--no-overlap"]
+"""the small-map IQL recipe of docs/experiments.md §8.1 (experiments/small_iql.py): the ladder's
+gamma 0.95, from its second rung's weights (START)"""
 ARMS = {
     "none": ["--term", "none"],
     "average0.1675": ["--term", "average", "--alpha", str(cors.PAPER_ALPHA)],
@@ -56,11 +65,12 @@ THRESHOLD = 0.8
 """updates to this mean validation success over the maps"""
 
 
-def play(policy, split: str | None = None, seed: int | None = None) -> dict:
-    """The greedy policy on every map's instances (a split's file, or `seed`'s fresh
+def play(policy, split: str | None = None, seed: int | None = None,
+         names=coop_maps.NAMES) -> dict:
+    """The greedy policy on each map's instances (a split's file, or `seed`'s fresh
     ones), instance by instance: steps, solved, and who gave way."""
     out = {}
-    for name in coop_maps.NAMES:
+    for name in names:
         if split is not None:
             maps, starts, goals = env.load_instances(coop_maps.split_path(split, name))
         else:
@@ -111,6 +121,83 @@ def run(arm: str, seed: int):
     result = dict(arm=arm, seed=seed, flags=RECIPE + ARMS[arm], test=play(net, split="test"))
     model.write_text_atomic(RESULTS / f"{arm}_s{seed}.json", json.dumps(result))
     model.copy_atomic(out / "policy.pt", RESULTS / "policies" / f"{arm}_s{seed}.pt")
+
+
+BAY = ["--train-files", "testsets/coop/train/bay.npz", "--val-files", "testsets/coop/val/bay.npz",
+       "--updates", "1200", "--eval-every", "200"]
+"""the bay study (docs/experiments.md §8.5): the recipe on the Theorem 1 corridor alone"""
+BAY_ARMS = ("none", "max0.5", "max0.1675", "average0.5")
+BAY_PRIMARY = ("max0.5", "none")
+"""the bay study's comparison, stated after one pilot seed (100) and before seeds 0-9"""
+
+
+def run_bay(arm: str, seed: int):
+    out = train_run(RECIPE + ARMS[arm] + BAY + ["--seed", str(seed)],
+                    ROOT / "runs" / "coop_bay" / f"{arm}_s{seed}",
+                    RESULTS / "bay" / "logs" / f"{arm}_s{seed}.csv")
+    net, _ = model.load_policy(out / "policy.pt")
+    result = dict(arm=arm, seed=seed, flags=RECIPE + ARMS[arm] + BAY,
+                  test=play(net, split="test", names=("bay",)))
+    model.write_text_atomic(RESULTS / "bay" / f"{arm}_s{seed}.json", json.dumps(result))
+    model.copy_atomic(out / "policy.pt", RESULTS / "bay" / "policies" / f"{arm}_s{seed}.pt")
+
+
+def bay_table() -> dict:
+    """The bay study: per arm and seed, test success, average steps and whether agent 0 (who
+    must give way on every bay instance) did; each arm against `none`, paired by seed.
+    Writes results/coop_bay.csv and results/coop_bay_paired.csv; returns {arm: {seed: row}}."""
+    rows, done = [], {}
+    for arm in BAY_ARMS:
+        for path in sorted((RESULTS / "bay").glob(f"{arm}_s*.json")):
+            seed = path.stem[len(arm) + 2:]
+            if not seed.isdigit():
+                continue
+            r = json.loads(path.read_text())["test"]["bay"]
+            solved = np.array(r["solved"], bool)
+            gave = [g for g, ok in zip(r["gave_way"], solved) if ok]
+            row = dict(arm=arm, seed=int(seed), success=float(solved.mean()),
+                       steps=float(np.mean(r["steps"])),
+                       agent0_gives_way=float(np.mean([g == 0 for g in gave])) if gave
+                       else float("nan"))
+            done.setdefault(arm, {})[int(seed)] = row
+            rows.append(row)
+    if not rows:
+        sys.exit("no bay seed has finished: python -m experiments.coop bay none max0.5 --seeds 0")
+    model.write_csv_atomic(ROOT / "results" / "coop_bay.csv", rows[0], rows)
+    print("bay, test split (200 instances): greedy success per seed\n")
+    print("| arm | seeds | success per seed | mean ± 95 % t | steps | agent 0 gives way |")
+    print("|---|---|---|---|---|---|")
+    for arm, by_seed in done.items():
+        seeds = sorted(by_seed)
+        print(f"| {arm} | {len(seeds)} | "
+              + " ".join(f"{100 * by_seed[s]['success']:.0f}" for s in seeds)
+              + f" | {interval([by_seed[s]['success'] for s in seeds])} | "
+              f"{interval([by_seed[s]['steps'] for s in seeds])} | "
+              f"{interval([by_seed[s]['agent0_gives_way'] for s in seeds])} |")
+    paired = []
+    for arm in done:
+        common = sorted(set(done[arm]) & set(done.get("none", {})))
+        if arm == "none" or len(common) < 2:
+            continue
+        p = stats.paired_seeds([done["none"][s]["success"] for s in common],
+                               [done[arm][s]["success"] for s in common])
+        paired.append(dict(arm=arm, against="none", measure="success", **p))
+    if paired:
+        model.write_csv_atomic(ROOT / "results" / "coop_bay_paired.csv", paired[0], paired)
+        print("\npaired over seeds, arm - none (95 % t interval, exact sign-flip p)\n")
+        print("| arm | seeds | difference | 95 % interval | p |")
+        print("|---|---|---|---|---|")
+        for p in paired:
+            print(f"| {p['arm']} | {p['seeds']} | {100 * p['mean_diff']:+.1f} | "
+                  f"[{100 * p['ci_low']:+.1f}, {100 * p['ci_high']:+.1f}] | {p['p']:.3f} |")
+    return done
+
+
+def pilot(arm: str, seed: int, name: str = "pilot", flags=()):
+    """The recipe tried on `arm` (a seed outside the comparison's), validation log only."""
+    train_run(RECIPE + ARMS[arm] + list(flags) + ["--seed", str(seed)],
+              ROOT / "runs" / "coop_pilots" / f"{name}_{arm}_s{seed}",
+              RESULTS / "pilots" / f"{name}_{arm}_s{seed}.csv")
 
 
 def fresh(arm: str, seed: int, instances_seed: int = 4):
@@ -240,7 +327,8 @@ def table():
 
 
 def main(argv: list):
-    if not argv or argv[0] not in ("references", "run", "fresh", "table"):
+    if not argv or argv[0] not in ("references", "run", "fresh", "table", "pilot", "bay",
+                                   "bay-table"):
         sys.exit(__doc__ + (f"\nunknown command {argv[0]!r}" if argv else ""))
     if argv[0] == "references":
         refs = references()
@@ -251,13 +339,30 @@ def main(argv: list):
         return
     if argv[0] == "table":
         return table()
-    names, seeds = split_seeds(argv[1:])
+    if argv[0] == "bay-table":
+        return bay_table()
+    name, rest, extra = "pilot", argv[1:], []
+    if "--" in rest:
+        if argv[0] != "pilot":
+            raise ValueError("train.py flags after -- are for `pilot` only: the comparison's "
+                             "runs use coop.RECIPE as stated")
+        at = rest.index("--")
+        rest, extra = rest[:at], rest[at + 1:]
+    if "--name" in rest:
+        at = rest.index("--name")
+        name, rest = rest[at + 1], rest[:at] + rest[at + 2:]
+    names, seeds = split_seeds(rest)
     unknown = [n for n in names if n not in ARMS]
     if unknown or not names:
         raise ValueError(f"unknown or no arms {unknown}; choose from {list(ARMS)}")
     for seed in seeds:                    # seed by seed: every arm of a seed before the next
         for arm in names:
-            (run if argv[0] == "run" else fresh)(arm, seed)
+            if argv[0] == "pilot":
+                pilot(arm, seed, name, extra)
+            elif argv[0] == "bay":
+                run_bay(arm, seed)
+            else:
+                (run if argv[0] == "run" else fresh)(arm, seed)
 
 
 if __name__ == "__main__":

@@ -8,6 +8,7 @@ DHC rewards: the paper's method on the smallest cases, one lever at a time.
     python -m experiments.small_iql offline runs/small_iql/act64_s0 [LEARNER ...]
                               # the learner alone on that run's frozen replay: small_iql_offline.csv
     python -m experiments.small_iql stalls POLICY             # where its greedy episodes fail, and why
+    python -m experiments.small_iql failures POLICY           # how two agents' greedy episodes fail
     python -m experiments.small_iql compare A B               # run B against run A, paired by seed
 
 Every run: 1 thread, acting and learning in turn (--no-overlap: two runs side by
@@ -44,6 +45,12 @@ ACT16_LR = ["--agent-steps-per-update", "16", "--lr", "1e-3", "--lr-milestones",
 """the replay ratio that helped, with a constant learning rate: the base of the later levers"""
 
 
+TWO = ["--start-agents", "2", "--max-agents", "2", "--val-agents", "2"]
+RUNG1_POLICY = "results/small_iql/policies/act16-lr-gamma95-long_s3.pt"
+"""the first rung's best policy, as it ended (gamma 0.95, seed 3: 96 % at update 1300, 94 %
+at 2000)"""
+
+
 def on_act16_lr(updates: int, *flags) -> list:
     """A lever on top of ACT16_LR, `updates` long, validated every 100 updates."""
     return ACT16_LR + ["--updates", str(updates), "--eval-every", "100", *flags]
@@ -78,10 +85,22 @@ RUNS = {
                    ["--agent-steps-per-update", "16", "--updates", "2000", "--eval-every", "100"]),
     "act16-lr-gamma95-long": ("discount on top of act16-lr, longer", "0.95, 2000 updates",
                               on_act16_lr(2000, "--gamma", "0.95")),
+    "act16-lr-gamma95-ema": ("Polyak-averaged weights validated, on act16-lr-gamma95-long",
+                             "--ema 0.99 (online weights), 2000 updates",
+                             on_act16_lr(2000, "--gamma", "0.95", "--ema", "0.99")),
     "act16-lr-b128": ("batch on top of act16-lr", "128 agent-sequences (was 32), 2000 updates",
                       on_act16_lr(2000, "--batch-size", "128")),
     "act16-lr-small": ("network size on top of act16-lr", "8 channels, hidden 32, 800 updates",
                        on_act16_lr(800, "--channels", "8", "--hidden", "32")),
+    # the second rung: two agents on 10x10 (validation: 50 instances with two agents)
+    "two-gamma95": ("two agents, the first rung's recipe (act16-lr, gamma 0.95)",
+                    "2 agents, 2000 updates", on_act16_lr(2000, "--gamma", "0.95", *TWO)),
+    "two-gamma95-init": ("two agents from the first rung's gamma-0.95 policy (seed 3, 94 % at its end)",
+                         "--init, 2000 updates",
+                         on_act16_lr(2000, "--gamma", "0.95", *TWO, "--init", RUNG1_POLICY)),
+    "two-gamma95-init-ep64": ("episode length on top of two-gamma95-init", "64 steps (was 256)",
+                              on_act16_lr(2000, "--gamma", "0.95", *TWO, "--init", RUNG1_POLICY,
+                                          "--episode-steps", "64")),
     "sink": ("several at once", "act 32, n-step 8, gamma 0.95, target 20",
              ["--agent-steps-per-update", "32", "--n-step", "8", "--gamma", "0.95",
               "--target-every", "20"]),
@@ -285,6 +304,36 @@ def stalls(path, instances: int = 50, seed: int = 777, max_steps: int = 256):
         print(f"| {k} | {how} | {d} | {q0:.3f} | {qb:.3f} | {g:+.3f} | {g_star:+.3f} |")
 
 
+def failures(path, agents: int = 2, instances: int = 50, seed: int = 777, max_steps: int = 256):
+    """The policy at POLICY greedy on the second rung's validation instances (`agents` on 10x10,
+    the runs' curve): how each failed episode ends, agent by agent (on its goal, standing still
+    or looping over the last 50 steps), and whether any two agents end side by side."""
+    policy = model.load_policy(path)[0]
+    maps, starts, goals = env.generate_instances(10, agents, instances, env.TESTSET_DENSITY, seed)
+    result = evaluate.run_envs(evaluate.make_envs(maps, starts, goals, max_steps), policy,
+                               record=True)
+    trail = np.stack(result.positions)                                   # (T+1, B, n, 2)
+    print(f"greedy (the test protocol): {result.solved.mean():.0%} solved, "
+          f"{result.arrived.mean():.0%} of the agents on their goals at the end")
+    kinds = {}
+    for k in np.flatnonzero(~result.solved):
+        end = trail[-1, k]
+        gap = np.abs(end[:, None] - end[None]).sum(-1) + max_steps * np.eye(agents, dtype=int)
+        how = []
+        for i in range(agents):
+            cells = len({tuple(p) for p in trail[-50:, k, i]})
+            how.append("on its goal" if (end[i] == goals[k][i]).all() else
+                       "stands still" if cells == 1 else "loops")
+        key = (" / ".join(sorted(how)), "side by side" if gap.min() == 1 else "apart")
+        kinds[key] = kinds.get(key, 0) + 1
+    print(f"failed: {int((~result.solved).sum())} of {instances}")
+    print("| the agents at the end | side by side? | episodes |")
+    print("|---|---|---|")
+    for (how, near), count in sorted(kinds.items(), key=lambda item: -item[1]):
+        print(f"| {how} | {near} | {count} |")
+    return kinds
+
+
 def main(argv: list):
     if argv[:1] == ["compare"]:
         if len(argv) != 3 or not all(n in RUNS for n in argv[1:]):
@@ -294,6 +343,10 @@ def main(argv: list):
         if len(argv) != 2:
             sys.exit("usage: python -m experiments.small_iql stalls POLICY")
         return stalls(argv[1])
+    if argv[:1] == ["failures"]:
+        if len(argv) != 2:
+            sys.exit("usage: python -m experiments.small_iql failures POLICY")
+        return failures(argv[1])
     if argv[:1] == ["offline"]:
         if len(argv) < 2:
             sys.exit("usage: python -m experiments.small_iql offline RUN_DIR [LEARNER ...] "

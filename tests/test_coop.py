@@ -114,3 +114,26 @@ def test_compare_pairs_the_stored_first_rung_seeds(capsys):
     assert "+9.2 points over 6 seeds, 95 % interval +3.8 to +14.6" in capsys.readouterr().out
     with pytest.raises(ValueError, match="share 1 seeds"):
         small_iql.compare("act16-lr-long", "act16-lr-nstep8")
+
+
+def test_the_recipe_starts_from_the_second_rung_and_pilots_stay_apart(monkeypatch):
+    """coop.RECIPE's --init is a shipped policy whose network the recipe's flags build
+    (train.py refuses a mismatch), and `pilot` writes under pilots/, which `finished` never reads."""
+    import train as T
+    from experiments.runner import ROOT
+    assert coop.RECIPE[coop.RECIPE.index("--init") + 1] == coop.START
+    assert coop.RECIPE[coop.RECIPE.index("--preset") + 1] == "cpu"
+    assert "--channels" not in coop.RECIPE and "--hidden" not in coop.RECIPE
+    T.initial_network(T.make_config("cpu", init=str(ROOT / coop.START)), "cpu")  # no mismatch
+    calls = []
+    monkeypatch.setattr(coop, "train_run", lambda flags, out, log: calls.append((flags, out, log)))
+    coop.main(["pilot", "none", "max0.5", "--seeds", "100", "--name", "try"])
+    assert [c[2].relative_to(coop.RESULTS).as_posix() for c in calls] == [
+        "pilots/try_none_s100.csv", "pilots/try_max0.5_s100.csv"]
+    assert calls[0][0][-2:] == ["--seed", "100"] and "--term" in calls[1][0]
+    assert all(100 not in seeds for seeds in coop.finished().values())
+    coop.main(["pilot", "none", "--seeds", "7", "--", "--updates", "5"])
+    assert calls[-1][0][-4:] == ["--updates", "5", "--seed", "7"]
+    assert calls[-1][2].name == "pilot_none_s7.csv"
+    with pytest.raises(ValueError, match="for `pilot` only"):
+        coop.main(["run", "none", "--seeds", "0", "--", "--updates", "5"])

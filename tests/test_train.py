@@ -131,6 +131,30 @@ def test_mc_bound_raises_targets_only_of_terminated_episodes(tmp_path):
     assert (y > y0).any()
 
 
+def test_ema_validates_and_saves_the_average_and_leaves_training_alone(tmp_path):
+    """--ema: after each update the average moves (1 - ema) of the way to the online weights;
+    policy.pt and validation hold the average; losses, Q and episodes are those of the plain run."""
+    cfg = tiny(updates=1, checkpoint_every=1, log_every=1, eval_every=1, val_agents=(1,),
+               val_size=10, val_instances=2, ema=0.9)
+    run = T.train(cfg, out=tmp_path / "ema", progress=False, echo=lambda s: None)["out"]
+    torch.manual_seed(cfg.seed)                       # train()'s fresh weights
+    start = T.initial_network(cfg, "cpu").state_dict()
+    online = T.load_checkpoint(run / "checkpoint.pt")["learner"]["net"]
+    saved, _ = model.load_policy(run / "policy.pt")
+    for k, w in saved.state_dict().items():
+        torch.testing.assert_close(w, 0.9 * start[k] + 0.1 * online[k], msg=k)
+    assert not torch.equal(saved.advantage.weight, online["advantage.weight"])
+    plain = T.train(dataclasses.replace(cfg, ema=0.0, updates=3), out=tmp_path / "plain",
+                    progress=False, echo=lambda s: None)["out"]
+    averaged = T.train(dataclasses.replace(cfg, updates=3), out=tmp_path / "averaged",
+                       progress=False, echo=lambda s: None)["out"]
+    a, b = evaluate.read_log(plain / "log.csv"), evaluate.read_log(averaged / "log.csv")
+    for k in ("loss", "q", "episodes", "env_steps"):
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    with pytest.raises(ValueError, match="ema"):
+        T.make_config("smoke", ema=1.0).check()
+
+
 def test_curriculum_unlocks_neighbours():
     cfg = T.make_config("smoke", unlock_window=4, max_agents=3, max_size=15)
     cur = T.Curriculum(cfg)
@@ -301,8 +325,10 @@ def test_training_logs_a_validation_curve(tmp_path):
     assert not np.array_equal(a.sets[2][0], test_maps)
 
 
-@pytest.mark.parametrize("options", [{}, dict(expert_ties="random", actor_escape=2)],
-                         ids=["cpu options", "random ties and the stall escape"])
+@pytest.mark.parametrize("options", [{}, dict(expert_ties="random", actor_escape=2),
+                                     dict(ema=0.9)],
+                         ids=["cpu options", "random ties and the stall escape",
+                              "the averaged weights"])
 def test_kill_and_resume_reproduce_the_uninterrupted_run(tmp_path, monkeypatch, options):
     cfg = tiny(updates=8, checkpoint_every=4, eval_every=4, val_agents=(1,), val_size=10,
                val_instances=2, prior="pibt", demo_envs=1, **options)
