@@ -7,6 +7,7 @@ the reward the only difference between the arms, paired by seed.
     python -m experiments.coop fresh ARM --seeds 0-2   # the same policies on unseen instances
     python -m experiments.coop table               # results/coop.csv, coop_paired.csv + markdown
     python -m experiments.coop bay ARM [ARM ...] --seeds 0-9   # the bay study (bay alone)
+    python -m experiments.coop bay-fresh ARM --seeds 0-2   # its policies on fresh bay instances
     python -m experiments.coop bay-table           # results/coop_bay.csv, coop_bay_paired.csv
     python -m experiments.coop pilot ARM [ARM ...] --seeds 100 [--name NAME] [-- FLAG ...]
         # the recipe (and train.py FLAGs after --) tried, never a result of the comparison:
@@ -119,6 +120,7 @@ def run(arm: str, seed: int):
                     ROOT / "runs" / "coop" / f"{arm}_s{seed}", RESULTS / "logs" / f"{arm}_s{seed}.csv")
     net, _ = model.load_policy(out / "policy.pt")
     result = dict(arm=arm, seed=seed, flags=RECIPE + ARMS[arm], test=play(net, split="test"))
+    (RESULTS / "policies").mkdir(parents=True, exist_ok=True)
     model.write_text_atomic(RESULTS / f"{arm}_s{seed}.json", json.dumps(result))
     model.copy_atomic(out / "policy.pt", RESULTS / "policies" / f"{arm}_s{seed}.pt")
 
@@ -138,8 +140,29 @@ def run_bay(arm: str, seed: int):
     net, _ = model.load_policy(out / "policy.pt")
     result = dict(arm=arm, seed=seed, flags=RECIPE + ARMS[arm] + BAY,
                   test=play(net, split="test", names=("bay",)))
+    (RESULTS / "bay" / "policies").mkdir(parents=True, exist_ok=True)
     model.write_text_atomic(RESULTS / "bay" / f"{arm}_s{seed}.json", json.dumps(result))
     model.copy_atomic(out / "policy.pt", RESULTS / "bay" / "policies" / f"{arm}_s{seed}.pt")
+
+
+def in_train(name: str, starts, goals) -> int:
+    """How many of these instances (the map's fixed grid) are also in its train split."""
+    key = lambda s, g: (np.asarray(s, np.int64).tobytes(), np.asarray(g, np.int64).tobytes())  # noqa: E731
+    _, train_starts, train_goals = env.load_instances(coop_maps.split_path("train", name))
+    seen = {key(s, g) for s, g in zip(train_starts, train_goals)}
+    return int(sum(key(s, g) in seen for s, g in zip(starts, goals)))
+
+
+def bay_fresh(arm: str, seed: int, instances_seed: int = 4):
+    """The bay policy of (arm, seed) on 200 bay instances from `instances_seed` (no split's
+    seed), with how many of them coincide with a training instance (a short corridor has
+    few distinct starts and goals)."""
+    net, _ = model.load_policy(RESULTS / "bay" / "policies" / f"{arm}_s{seed}.pt")
+    maps, starts, goals = coop_maps.instances("bay", coop_maps.SPLITS["test"][1], instances_seed)
+    result = dict(arm=arm, seed=seed, instances_seed=instances_seed,
+                  in_train=in_train("bay", starts, goals),
+                  fresh=play(net, seed=instances_seed, names=("bay",)))
+    model.write_text_atomic(RESULTS / "bay" / f"{arm}_s{seed}_fresh.json", json.dumps(result))
 
 
 def bay_table() -> dict:
@@ -163,17 +186,19 @@ def bay_table() -> dict:
             rows.append(row)
     if not rows:
         sys.exit("no bay seed has finished: python -m experiments.coop bay none max0.5 --seeds 0")
-    model.write_csv_atomic(ROOT / "results" / "coop_bay.csv", rows[0], rows)
-    print("bay, test split (200 instances): greedy success per seed\n")
+    model.write_csv_atomic(RESULTS.parent / "coop_bay.csv", rows[0], rows)
+    _, starts, goals = env.load_instances(coop_maps.split_path("test", "bay"))
+    print(f"bay, test split ({len(starts)} instances, {in_train('bay', starts, goals)} of them "
+          "also in the train split): greedy success per seed\n")
     print("| arm | seeds | success per seed | mean ± 95 % t | steps | agent 0 gives way |")
     print("|---|---|---|---|---|---|")
     for arm, by_seed in done.items():
         seeds = sorted(by_seed)
         print(f"| {arm} | {len(seeds)} | "
-              + " ".join(f"{100 * by_seed[s]['success']:.0f}" for s in seeds)
-              + f" | {interval([by_seed[s]['success'] for s in seeds])} | "
-              f"{interval([by_seed[s]['steps'] for s in seeds])} | "
-              f"{interval([by_seed[s]['agent0_gives_way'] for s in seeds])} |")
+              + " ".join(f"{100 * by_seed[s]['success']:.1f}" for s in seeds)
+              + f" | {interval([by_seed[s]['success'] for s in seeds], 100, '%')} | "
+              f"{interval([by_seed[s]['steps'] for s in seeds], 1, '')} | "
+              f"{interval([by_seed[s]['agent0_gives_way'] for s in seeds], 100, '%')} |")
     paired = []
     for arm in done:
         common = sorted(set(done[arm]) & set(done.get("none", {})))
@@ -182,8 +207,24 @@ def bay_table() -> dict:
         p = stats.paired_seeds([done["none"][s]["success"] for s in common],
                                [done[arm][s]["success"] for s in common])
         paired.append(dict(arm=arm, against="none", measure="success", **p))
+    fresh = sorted((RESULTS / "bay").glob("*_fresh.json"))
+    if fresh:
+        print("\nthe same policies on fresh bay instances (seed 4), against their test split\n")
+        print("| arm | seed | test | fresh | difference ± 95 % (binomial) | fresh instances "
+              "also in train |")
+        print("|---|---|---|---|---|---|")
+        for path in fresh:
+            f = json.loads(path.read_text())
+            test = done.get(f["arm"], {}).get(f["seed"])
+            if test is None:
+                continue
+            p1, p2 = test["success"], float(np.mean(f["fresh"]["bay"]["solved"]))
+            n1, n2 = 200, len(f["fresh"]["bay"]["solved"])
+            half = 1.96 * np.sqrt(p1 * (1 - p1) / n1 + p2 * (1 - p2) / n2)
+            print(f"| {f['arm']} | {f['seed']} | {100 * p1:.1f} % | {100 * p2:.1f} % | "
+                  f"{100 * (p2 - p1):+.1f} ± {100 * half:.1f} | {f['in_train']} of {n2} |")
     if paired:
-        model.write_csv_atomic(ROOT / "results" / "coop_bay_paired.csv", paired[0], paired)
+        model.write_csv_atomic(RESULTS.parent / "coop_bay_paired.csv", paired[0], paired)
         print("\npaired over seeds, arm - none (95 % t interval, exact sign-flip p)\n")
         print("| arm | seeds | difference | 95 % interval | p |")
         print("|---|---|---|---|---|")
@@ -249,12 +290,15 @@ def updates_to(arm: str, seed: int, threshold: float = THRESHOLD):
     return int(log["update"][hit[0]]), float(log["wall_s"][hit[0]] / 60)
 
 
-def interval(values) -> str:
-    values = np.asarray([v for v in values if np.isfinite(v)], float)
+def interval(values, scale: float = 1.0, unit: str | None = None) -> str:
+    """mean ± 95 % t half-width over seeds; with `unit`, times `scale` to one decimal."""
+    values = scale * np.asarray([v for v in values if np.isfinite(v)], float)
+    spec = ".3f" if unit is None else ".1f"
+    unit = f" {unit}" if unit else ""
     if len(values) < 2:
-        return f"{values.mean():.3f}" if len(values) else "-"
+        return f"{values.mean():{spec}}{unit}" if len(values) else "-"
     half = stats.t_975(len(values) - 1) * values.std(ddof=1) / np.sqrt(len(values))
-    return f"{values.mean():.3f} ± {half:.3f}"
+    return f"{values.mean():{spec}} ± {half:{spec}}{unit}"
 
 
 def table():
@@ -328,7 +372,7 @@ def table():
 
 def main(argv: list):
     if not argv or argv[0] not in ("references", "run", "fresh", "table", "pilot", "bay",
-                                   "bay-table"):
+                                   "bay-fresh", "bay-table"):
         sys.exit(__doc__ + (f"\nunknown command {argv[0]!r}" if argv else ""))
     if argv[0] == "references":
         refs = references()
@@ -361,6 +405,8 @@ def main(argv: list):
                 pilot(arm, seed, name, extra)
             elif argv[0] == "bay":
                 run_bay(arm, seed)
+            elif argv[0] == "bay-fresh":
+                bay_fresh(arm, seed)
             else:
                 (run if argv[0] == "run" else fresh)(arm, seed)
 

@@ -801,11 +801,11 @@ def bay_choice(alphas=(0.0, 0.1675, 0.5)) -> str:
     return "\n".join(lines)
 
 
-BAY_EPISODE = dict(policies={"α = 0 (none)": "results/coop/pilots/mix5_none_s100.pt",
-                             "α = 0.5 (Eq. 5)": "results/coop/pilots/mix5_max0.5_s100.pt"},
-                   split="test", index=0, frames=(0, 1, 2, 3, 4, 5, 6, 8, 10, 16))
-"""notebook 04's bay episode: the fifth pilot's two arms (same seed, start and instance
-stream; only the reward differs), on test instance 0, and PIBT beside them"""
+BAY_EPISODE = dict(policies={"α = 0 (none)": "results/coop/pilots/bay6_none_s100.pt",
+                             "α = 0.5 (Eq. 5)": "results/coop/pilots/bay6_max0.5_s100.pt"},
+                   split="test", index=4, frames=(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 12))
+"""notebook 04's bay episode: the sixth pilot's two arms after 1200 updates on bay (same
+seed, start and instance stream; only the reward differs), on a test instance, PIBT beside"""
 
 
 def bay_episodes(policies=None, split=BAY_EPISODE["split"], index=BAY_EPISODE["index"],
@@ -820,21 +820,21 @@ def bay_episodes(policies=None, split=BAY_EPISODE["split"], index=BAY_EPISODE["i
     players = {label: model.load_policy(ROOT / path)[0]
                for label, path in (policies or BAY_EPISODE["policies"]).items()}
     players["PIBT (centralised)"] = "pibt"
-    fig, axes = plt.subplots(len(players), len(frames), squeeze=False,
-                             figsize=(1.55 * len(frames), 1.25 * len(players) + 0.4))
+    fig, axes = plt.subplots(len(frames), len(players), squeeze=False,
+                             figsize=(4.6 * len(players), 0.95 * len(frames) + 0.6))
     out = {}
-    for row, (label, player) in zip(axes, players.items()):
+    for column, (label, player) in zip(axes.T, players.items()):
         envs = evaluate.make_envs(maps[index:index + 1], starts[index:index + 1],
                                   goals[index:index + 1], coop.STEPS)
         r = evaluate.run_envs(envs, player, record=True)
         trail = np.stack(r.positions)[:, 0]                               # (T+1, n, 2)
-        out[label] = (bool(r.solved[0]), int(r.steps[0]), [tuple(p) for p in trail[:, 0]])
-        for ax, t in zip(row, frames):
+        out[label] = (bool(r.solved[0]), int(r.steps[0]), [tuple(map(int, p)) for p in trail[:, 0]])
+        ending = f"solved in {r.steps[0]} steps" if r.solved[0] else f"not solved in {coop.STEPS}"
+        for ax, t in zip(column, frames):
             state = env.GridEnv(maps[index], trail[min(t, len(trail) - 1)], goals[index])
-            env.render(state, ax, title=f"t = {t}")
-            ax.title.set_fontsize(8)
-        row[0].set_ylabel(f"{label}\n{'solved in ' + str(r.steps[0]) if r.solved[0] else 'not solved'}",
-                          fontsize=8, rotation=0, ha="right", va="center")
+            env.render(state, ax, title="")
+            ax.set_ylabel(f"t = {t}", rotation=0, ha="right", va="center", fontsize=9)
+        column[0].set_title(f"{label}: {ending}", fontsize=10)
     fig.tight_layout()
     return fig, out
 

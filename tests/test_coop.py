@@ -137,3 +137,50 @@ def test_the_recipe_starts_from_the_second_rung_and_pilots_stay_apart(monkeypatc
     assert calls[-1][2].name == "pilot_none_s7.csv"
     with pytest.raises(ValueError, match="for `pilot` only"):
         coop.main(["run", "none", "--seeds", "0", "--", "--updates", "5"])
+
+
+def test_bay_table_pairs_seeds_and_counts_who_gives_way(tmp_path, monkeypatch, capsys):
+    """The bay study's table from per-seed files: success per seed, the paired difference
+    against none (t interval, exact sign-flip p), and the share where agent 0 gave way."""
+    import json
+    monkeypatch.setattr(coop, "RESULTS", tmp_path / "coop")
+    (tmp_path / "coop" / "bay").mkdir(parents=True)
+    solved = {"none": [0.5, 0.25, 0.0], "max0.5": [1.0, 0.75, 0.5]}
+    for arm, shares in solved.items():
+        for seed, share in enumerate(shares):
+            ok = [1] * int(4 * share) + [0] * (4 - int(4 * share))
+            test = {"bay": dict(solved=ok, steps=[9 if o else 64 for o in ok],
+                                gave_way=[0 if arm == "max0.5" or k else 1
+                                          for k, o in enumerate(ok)])}
+            (tmp_path / "coop" / "bay" / f"{arm}_s{seed}.json").write_text(
+                json.dumps(dict(arm=arm, seed=seed, test=test)))
+    done = coop.bay_table()
+    out = capsys.readouterr().out
+    assert done["max0.5"][1]["success"] == 0.75 and done["none"][2]["success"] == 0.0
+    assert "| none | 3 | 50.0 25.0 0.0 | 25.0 ± 62.1 % |" in out
+    assert "| max0.5 | 3 | +50.0 | [+50.0, +50.0] | 0.250 |" in out   # 2 of 8 sign patterns
+    assert done["none"][0]["agent0_gives_way"] == 0.5 and done["max0.5"][0]["agent0_gives_way"] == 1
+    assert (tmp_path / "coop_bay.csv").is_file() and (tmp_path / "coop_bay_paired.csv").is_file()
+
+
+def test_a_bay_seed_leaves_its_result_and_policy_in_a_fresh_folder(tmp_path, monkeypatch):
+    """run_bay on a results folder with no policies/ yet (a fresh clone's first seed)."""
+    import dataclasses
+    import json
+    import model
+    import train as T
+    monkeypatch.setattr(coop, "RESULTS", tmp_path / "coop")
+    cfg = T.make_config("smoke")
+
+    def fake_train_run(flags, out, log):
+        out.mkdir(parents=True)
+        net = T.initial_network(cfg, "cpu")
+        model.save_atomic(model.policy_state(net, dataclasses.asdict(cfg), {}), out / "policy.pt")
+        return out
+
+    monkeypatch.setattr(coop, "train_run", fake_train_run)
+    monkeypatch.setattr(coop, "ROOT", tmp_path)
+    coop.run_bay("none", 3)
+    result = json.loads((tmp_path / "coop" / "bay" / "none_s3.json").read_text())
+    assert result["flags"][-len(coop.BAY):] == coop.BAY and len(result["test"]["bay"]["solved"]) == 200
+    assert (tmp_path / "coop" / "bay" / "policies" / "none_s3.pt").is_file()
