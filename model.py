@@ -587,6 +587,8 @@ def _check_schema(path, state: dict):
         _check_entries(path, state["counters"], COUNTERS, "counters.")
         _check_entries(path, state["learner"], LEARNER, "learner.")
         weights = [state["learner"]["net"], state["learner"]["target"]]
+        if "average" in state["learner"]:                  # --ema
+            weights.append(state["learner"]["average"])
         for key, kind in (("episodes", list), ("priority", np.ndarray)):
             _check_entries(path, state["replay"], {key: kind}, "replay.")
         _check_entries(path, state["actors"], {"slots": list}, "actors.")
@@ -655,7 +657,8 @@ def load_policy(path, device="cpu", check_config=None, precision: str = "auto") 
             model_config.pop(key, None)
     else:
         names = {f.name for f in dataclasses.fields(ModelConfig)}
-        weights = state["learner"]["net"]
+        # with --ema the run's policy is the average (what validation played, policy.pt holds)
+        weights = state["learner"].get("average", state["learner"]["net"])
         model_config = {k: v for k, v in config.items() if k in names}
     try:
         (check_config or (lambda c: check_run_config(path, c)))(config)

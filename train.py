@@ -721,12 +721,13 @@ class Learner:
         self.sched.step()
         self.updates += 1
         if self.average is not None:                        # Polyak averaging of the weights
+            online = self.net.state_dict()
             with torch.no_grad():
-                for a, w in zip(self.average.state_dict().values(), self.net.state_dict().values()):
+                for key, a in self.average.state_dict().items():
                     if a.is_floating_point():
-                        a.lerp_(w, 1 - cfg.ema)
+                        a.lerp_(online[key], 1 - cfg.ema)
                     else:
-                        a.copy_(w)
+                        a.copy_(online[key])
         if self.updates % cfg.target_every == 0:
             self.target.load_state_dict(self.net.state_dict())
         # chunk priorities from |td| over each chunk's agents and steps
@@ -777,8 +778,8 @@ class Learner:
         self.opt.load_state_dict(state["opt"])
         self.sched.load_state_dict(state["sched"])
         self.updates = state["updates"]
-        if self.average is not None:            # a checkpoint from before --ema: start from net
-            self.average.load_state_dict(state.get("average", state["net"]))
+        if self.average is not None:
+            self.average.load_state_dict(state["average"])
 
 
 # ============================================================== the demonstration prior

@@ -39,11 +39,11 @@ from experiments.runner import ROOT, cli, split_seeds, train_run
 
 RESULTS = ROOT / "results" / "coop"
 STEPS = 64
+"""the benchmark's episode limit, in training, validation and the table (4x the longest
+optimum or lower bound, 16 steps on rand12)"""
 START = "results/small_iql/policies/two-gamma95-init-ep64_s0.pt"
 """the second rung's policy (two agents on 10x10, docs/experiments.md §8.1): every arm and seed
 starts from these weights, so the arms differ only in what the rewards teach after it"""
-"""the benchmark's episode limit, in training, validation and the table (4x the longest
-optimum or lower bound, 16 steps on rand12)"""
 RECIPE = ["--preset", "cpu", "--prior", "none", "--demo-envs", "0", "--no-curriculum",
           "--train-files", "testsets/coop/train", "--val-files", "testsets/coop/val",
           "--episode-steps", str(STEPS), "--val-steps", str(STEPS),
@@ -165,9 +165,19 @@ def bay_fresh(arm: str, seed: int, instances_seed: int = 4):
     model.write_text_atomic(RESULTS / "bay" / f"{arm}_s{seed}_fresh.json", json.dumps(result))
 
 
+def reached(by_seed: dict, seeds) -> str:
+    """'k/n seeds, median U updates (M min)' of the seeds whose validation reached THRESHOLD."""
+    hits = [by_seed[s] for s in seeds if by_seed[s]["updates_to"] is not None]
+    if not hits:
+        return f"0/{len(seeds)} seeds"
+    return (f"{len(hits)}/{len(seeds)} seeds, median {np.median([h['updates_to'] for h in hits]):g} "
+            f"({np.median([h['minutes_to'] for h in hits]):.1f} min)")
+
+
 def bay_table() -> dict:
     """The bay study: per arm and seed, test success, average steps and whether agent 0 (who
-    must give way on every bay instance) did; each arm against `none`, paired by seed.
+    must give way on every bay instance) did, among the solved episodes (a seed with none
+    solved has no share); each arm's success against `none`, paired by seed.
     Writes results/coop_bay.csv and results/coop_bay_paired.csv; returns {arm: {seed: row}}."""
     rows, done = [], {}
     for arm in BAY_ARMS:
@@ -178,8 +188,16 @@ def bay_table() -> dict:
             r = json.loads(path.read_text())["test"]["bay"]
             solved = np.array(r["solved"], bool)
             gave = [g for g, ok in zip(r["gave_way"], solved) if ok]
-            row = dict(arm=arm, seed=int(seed), success=float(solved.mean()),
-                       steps=float(np.mean(r["steps"])),
+            log_path = RESULTS / "bay" / "logs" / f"{arm}_s{seed}.csv"
+            reach = [None, None]
+            if log_path.is_file():
+                log = evaluate.read_log(log_path)
+                hit = np.flatnonzero(np.nan_to_num(log.get("valbay_success", np.zeros(0)))
+                                     >= THRESHOLD)
+                if len(hit):
+                    reach = [int(log["update"][hit[0]]), float(log["wall_s"][hit[0]] / 60)]
+            row = dict(arm=arm, seed=int(seed), instances=len(solved), success=float(solved.mean()),
+                       steps=float(np.mean(r["steps"])), updates_to=reach[0], minutes_to=reach[1],
                        agent0_gives_way=float(np.mean([g == 0 for g in gave])) if gave
                        else float("nan"))
             done.setdefault(arm, {})[int(seed)] = row
@@ -190,15 +208,17 @@ def bay_table() -> dict:
     _, starts, goals = env.load_instances(coop_maps.split_path("test", "bay"))
     print(f"bay, test split ({len(starts)} instances, {in_train('bay', starts, goals)} of them "
           "also in the train split): greedy success per seed\n")
-    print("| arm | seeds | success per seed | mean ± 95 % t | steps | agent 0 gives way |")
-    print("|---|---|---|---|---|---|")
+    print(f"| arm | seeds | success per seed | mean ± 95 % t | steps | agent 0 gives way | "
+          f"updates to {THRESHOLD:.0%} validation |")
+    print("|---|---|---|---|---|---|---|")
     for arm, by_seed in done.items():
         seeds = sorted(by_seed)
         print(f"| {arm} | {len(seeds)} | "
               + " ".join(f"{100 * by_seed[s]['success']:.1f}" for s in seeds)
               + f" | {interval([by_seed[s]['success'] for s in seeds], 100, '%')} | "
               f"{interval([by_seed[s]['steps'] for s in seeds], 1, '')} | "
-              f"{interval([by_seed[s]['agent0_gives_way'] for s in seeds], 100, '%')} |")
+              f"{interval([by_seed[s]['agent0_gives_way'] for s in seeds], 100, '%')} | "
+              + reached(by_seed, seeds) + " |")
     paired = []
     for arm in done:
         common = sorted(set(done[arm]) & set(done.get("none", {})))
@@ -209,9 +229,9 @@ def bay_table() -> dict:
         paired.append(dict(arm=arm, against="none", measure="success", **p))
     fresh = sorted((RESULTS / "bay").glob("*_fresh.json"))
     if fresh:
-        print("\nthe same policies on fresh bay instances (seed 4), against their test split\n")
-        print("| arm | seed | test | fresh | difference ± 95 % (binomial) | fresh instances "
-              "also in train |")
+        print("\nthe same policies on fresh bay instances (`bay-fresh`), against their test split\n")
+        print("| arm | seed | test | fresh (instances seed) | difference ± 95 % (binomial) | "
+              "fresh instances also in train |")
         print("|---|---|---|---|---|---|")
         for path in fresh:
             f = json.loads(path.read_text())
@@ -219,11 +239,14 @@ def bay_table() -> dict:
             if test is None:
                 continue
             p1, p2 = test["success"], float(np.mean(f["fresh"]["bay"]["solved"]))
-            n1, n2 = 200, len(f["fresh"]["bay"]["solved"])
+            n1, n2 = test["instances"], len(f["fresh"]["bay"]["solved"])
             half = 1.96 * np.sqrt(p1 * (1 - p1) / n1 + p2 * (1 - p2) / n2)
-            print(f"| {f['arm']} | {f['seed']} | {100 * p1:.1f} % | {100 * p2:.1f} % | "
+            print(f"| {f['arm']} | {f['seed']} | {100 * p1:.1f} % | {100 * p2:.1f} % "
+                  f"({f['instances_seed']}) | "
                   f"{100 * (p2 - p1):+.1f} ± {100 * half:.1f} | {f['in_train']} of {n2} |")
-    if paired:
+    if not paired:
+        (RESULTS.parent / "coop_bay_paired.csv").unlink(missing_ok=True)   # none stale
+    else:
         model.write_csv_atomic(RESULTS.parent / "coop_bay_paired.csv", paired[0], paired)
         print("\npaired over seeds, arm - none (95 % t interval, exact sign-flip p)\n")
         print("| arm | seeds | difference | 95 % interval | p |")
@@ -386,6 +409,10 @@ def main(argv: list):
     if argv[0] == "bay-table":
         return bay_table()
     name, rest, extra = "pilot", argv[1:], []
+    if "--name" in rest:
+        at = rest.index("--name")
+        if argv[0] != "pilot" or at + 1 >= len(rest):
+            raise ValueError("--name NAME is for `pilot` only, and needs a value")
     if "--" in rest:
         if argv[0] != "pilot":
             raise ValueError("train.py flags after -- are for `pilot` only: the comparison's "
@@ -396,9 +423,10 @@ def main(argv: list):
         at = rest.index("--name")
         name, rest = rest[at + 1], rest[:at] + rest[at + 2:]
     names, seeds = split_seeds(rest)
-    unknown = [n for n in names if n not in ARMS]
+    allowed = BAY_ARMS if argv[0] in ("bay", "bay-fresh") else ARMS
+    unknown = [n for n in names if n not in allowed]
     if unknown or not names:
-        raise ValueError(f"unknown or no arms {unknown}; choose from {list(ARMS)}")
+        raise ValueError(f"unknown or no arms {unknown}; choose from {list(allowed)}")
     for seed in seeds:                    # seed by seed: every arm of a seed before the next
         for arm in names:
             if argv[0] == "pilot":

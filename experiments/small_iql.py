@@ -306,8 +306,8 @@ def stalls(path, instances: int = 50, seed: int = 777, max_steps: int = 256):
 
 def failures(path, agents: int = 2, instances: int = 50, seed: int = 777, max_steps: int = 256):
     """The policy at POLICY greedy on the second rung's validation instances (`agents` on 10x10,
-    the runs' curve): how each failed episode ends, agent by agent (on its goal, standing still
-    or looping over the last 50 steps), and whether any two agents end side by side."""
+    the runs' curve): how each failed episode ends, the agents' states as a set (on its goal,
+    standing still, or moving over the last 50 steps), and whether any two end side by side."""
     policy = model.load_policy(path)[0]
     maps, starts, goals = env.generate_instances(10, agents, instances, env.TESTSET_DENSITY, seed)
     result = evaluate.run_envs(evaluate.make_envs(maps, starts, goals, max_steps), policy,
@@ -323,7 +323,7 @@ def failures(path, agents: int = 2, instances: int = 50, seed: int = 777, max_st
         for i in range(agents):
             cells = len({tuple(p) for p in trail[-50:, k, i]})
             how.append("on its goal" if (end[i] == goals[k][i]).all() else
-                       "stands still" if cells == 1 else "loops")
+                       "stands still" if cells == 1 else "keeps moving")
         key = (" / ".join(sorted(how)), "side by side" if gap.min() == 1 else "apart")
         kinds[key] = kinds.get(key, 0) + 1
     print(f"failed: {int((~result.solved).sum())} of {instances}")

@@ -116,7 +116,7 @@ def test_compare_pairs_the_stored_first_rung_seeds(capsys):
         small_iql.compare("act16-lr-long", "act16-lr-nstep8")
 
 
-def test_the_recipe_starts_from_the_second_rung_and_pilots_stay_apart(monkeypatch):
+def test_the_recipe_starts_from_the_second_rung_and_pilots_stay_apart(monkeypatch, tmp_path):
     """coop.RECIPE's --init is a shipped policy whose network the recipe's flags build
     (train.py refuses a mismatch), and `pilot` writes under pilots/, which `finished` never reads."""
     import train as T
@@ -130,8 +130,12 @@ def test_the_recipe_starts_from_the_second_rung_and_pilots_stay_apart(monkeypatc
     coop.main(["pilot", "none", "max0.5", "--seeds", "100", "--name", "try"])
     assert [c[2].relative_to(coop.RESULTS).as_posix() for c in calls] == [
         "pilots/try_none_s100.csv", "pilots/try_max0.5_s100.csv"]
-    assert calls[0][0][-2:] == ["--seed", "100"] and "--term" in calls[1][0]
-    assert all(100 not in seeds for seeds in coop.finished().values())
+    assert calls[0][0][-2:] == ["--seed", "100"]
+    assert " ".join(coop.ARMS["max0.5"]) in " ".join(calls[1][0])
+    monkeypatch.setattr(coop, "RESULTS", tmp_path / "coop")       # a pilot's file lands apart
+    (tmp_path / "coop" / "pilots").mkdir(parents=True)
+    (tmp_path / "coop" / "pilots" / "try_none_s100.json").write_text("{}")
+    assert coop.finished() == {}
     coop.main(["pilot", "none", "--seeds", "7", "--", "--updates", "5"])
     assert calls[-1][0][-4:] == ["--updates", "5", "--seed", "7"]
     assert calls[-1][2].name == "pilot_none_s7.csv"

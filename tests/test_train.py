@@ -151,6 +151,8 @@ def test_ema_validates_and_saves_the_average_and_leaves_training_alone(tmp_path)
     a, b = evaluate.read_log(plain / "log.csv"), evaluate.read_log(averaged / "log.csv")
     for k in ("loss", "q", "episodes", "env_steps"):
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    from_checkpoint, _ = model.load_policy(run / "checkpoint.pt")
+    assert torch.equal(from_checkpoint.advantage.weight, saved.advantage.weight)
     with pytest.raises(ValueError, match="ema"):
         T.make_config("smoke", ema=1.0).check()
 
@@ -351,6 +353,9 @@ def test_kill_and_resume_reproduce_the_uninterrupted_run(tmp_path, monkeypatch, 
     assert a.keys() == b.keys() and a["update"].tolist() == [2, 4, 6, 8]
     for k in sorted(set(a) - timing):
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    saved = [model.load_policy(d / "policy.pt")[0].state_dict() for d in (whole, tmp_path / "cut")]
+    for k, w in saved[0].items():             # with --ema: the average, restored on resume
+        assert torch.equal(w, saved[1][k]), k
 
 
 # ---------------------------------------------------------------- issue 9 pieces
