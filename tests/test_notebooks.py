@@ -172,6 +172,8 @@ def test_04_prints_the_benchmark_references(outputs):
     assert ("| stay | push right | +0.000 | -0.500 | -0.075 | +0.0000 / +0.0000 | "
             "-0.0838 / -0.0126 | -0.2500 / -0.0375 |") in text
     assert "| up | wait | -0.075 | -0.075 | -0.070 | -0.0750 / -0.0750 | -0.0750 / -0.0742 |" in text
+    # the bay study's ten paired seeds (results/coop/bay/): Eq. 5 at alpha 0.5 against none
+    assert "| max0.5 | 10 | +77.0 | [+54.8, +99.3] | 0.002 |" in text
     # the bay episode: the pilot's plain-reward arm blocks, its Eq. 5 arm gives way like PIBT
     assert "α = 0 (none): not solved; agent 0 enters the bay: no" in text
     assert "α = 0.5 (Eq. 5): solved in 9 steps; agent 0 enters the bay: yes, at t = 3" in text
