@@ -180,27 +180,19 @@ def bay_table() -> dict:
     solved has no share); each arm's success against `none`, paired by seed.
     Writes results/coop_bay.csv and results/coop_bay_paired.csv; returns {arm: {seed: row}}."""
     rows, done = [], {}
-    for arm in BAY_ARMS:
-        for path in sorted((RESULTS / "bay").glob(f"{arm}_s*.json")):
-            seed = path.stem[len(arm) + 2:]
-            if not seed.isdigit():
-                continue
-            r = json.loads(path.read_text())["test"]["bay"]
+    for arm, results in finished(RESULTS / "bay", BAY_ARMS).items():
+        for seed, result in results.items():
+            r = result["test"]["bay"]
             solved = np.array(r["solved"], bool)
             gave = [g for g, ok in zip(r["gave_way"], solved) if ok]
-            log_path = RESULTS / "bay" / "logs" / f"{arm}_s{seed}.csv"
-            reach = [None, None]
-            if log_path.is_file():
-                log = evaluate.read_log(log_path)
-                hit = np.flatnonzero(np.nan_to_num(log.get("valbay_success", np.zeros(0)))
-                                     >= THRESHOLD)
-                if len(hit):
-                    reach = [int(log["update"][hit[0]]), float(log["wall_s"][hit[0]] / 60)]
-            row = dict(arm=arm, seed=int(seed), instances=len(solved), success=float(solved.mean()),
+            logs = RESULTS / "bay" / "logs"
+            reach = (updates_to(arm, seed, logs=logs) if (logs / f"{arm}_s{seed}.csv").is_file()
+                     else (None, None))
+            row = dict(arm=arm, seed=seed, instances=len(solved), success=float(solved.mean()),
                        steps=float(np.mean(r["steps"])), updates_to=reach[0], minutes_to=reach[1],
                        agent0_gives_way=float(np.mean([g == 0 for g in gave])) if gave
                        else float("nan"))
-            done.setdefault(arm, {})[int(seed)] = row
+            done.setdefault(arm, {})[seed] = row
             rows.append(row)
     if not rows:
         sys.exit("no bay seed has finished: python -m experiments.coop bay none max0.5 --seeds 0")
@@ -272,11 +264,11 @@ def fresh(arm: str, seed: int, instances_seed: int = 4):
     model.write_text_atomic(RESULTS / f"{arm}_s{seed}_fresh.json", json.dumps(result))
 
 
-def finished() -> dict:
-    """{arm: {seed: result}} of every results/coop/ARM_sSEED.json."""
-    out = {}
-    for arm in ARMS:
-        for path in sorted(RESULTS.glob(f"{arm}_s*.json")):
+def finished(folder=None, arms=ARMS) -> dict:
+    """{arm: {seed: result}} of every ARM_sSEED.json in `folder` (results/coop/)."""
+    folder, out = RESULTS if folder is None else folder, {}
+    for arm in arms:
+        for path in sorted(folder.glob(f"{arm}_s*.json")):
             seed = path.stem[len(arm) + 2:]
             if seed.isdigit():
                 out.setdefault(arm, {})[int(seed)] = json.loads(path.read_text())
@@ -301,10 +293,10 @@ def per_seed(result: dict, refs: dict, part: str = "test") -> dict:
     return row
 
 
-def updates_to(arm: str, seed: int, threshold: float = THRESHOLD):
+def updates_to(arm: str, seed: int, threshold: float = THRESHOLD, logs=None):
     """(updates, minutes) at the first validation where the mean success over the maps
-    reaches `threshold`; (None, None) if never."""
-    log = evaluate.read_log(RESULTS / "logs" / f"{arm}_s{seed}.csv")
+    reaches `threshold`; (None, None) if never. `logs`: the folder (results/coop/logs/)."""
+    log = evaluate.read_log((RESULTS / "logs" if logs is None else logs) / f"{arm}_s{seed}.csv")
     keys = [k for k in evaluate.validation_agents(log)]
     mean = np.mean([log[f"val{k}_success"] for k in keys], axis=0)
     hit = np.flatnonzero(np.isfinite(mean) & (mean >= threshold))
@@ -409,10 +401,6 @@ def main(argv: list):
     if argv[0] == "bay-table":
         return bay_table()
     name, rest, extra = "pilot", argv[1:], []
-    if "--name" in rest:
-        at = rest.index("--name")
-        if argv[0] != "pilot" or at + 1 >= len(rest):
-            raise ValueError("--name NAME is for `pilot` only, and needs a value")
     if "--" in rest:
         if argv[0] != "pilot":
             raise ValueError("train.py flags after -- are for `pilot` only: the comparison's "
@@ -421,6 +409,8 @@ def main(argv: list):
         rest, extra = rest[:at], rest[at + 1:]
     if "--name" in rest:
         at = rest.index("--name")
+        if argv[0] != "pilot" or at + 1 >= len(rest):
+            raise ValueError("--name NAME is for `pilot` only, and needs a value")
         name, rest = rest[at + 1], rest[:at] + rest[at + 2:]
     names, seeds = split_seeds(rest)
     allowed = BAY_ARMS if argv[0] in ("bay", "bay-fresh") else ARMS
