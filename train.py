@@ -19,6 +19,7 @@ import collections
 import dataclasses
 import json
 import math
+import os
 import re
 import sys
 import threading
@@ -114,7 +115,8 @@ class Config:
                                "of them; each episode draws a file, then one of its instances, "
                                "from its own stream (seed, 2): every arm of a seed gets the same "
                                "sequence of instances, in the order episodes start (needs "
-                               "--no-curriculum)")
+                               "--no-curriculum; the files fix the maps and agent counts, so "
+                               "no --max-agents, sizes or --density)")
     # -- actors
     num_envs: int = setting(16, ge(1), "environments in lock-step; env k explores with "
                             "0.4^(1 + 7k/(K-1))")
@@ -1052,6 +1054,11 @@ def _comma_separated(item: type):
     return parse
 
 
+FIXED_BY_TRAIN_FILES = ("start_agents", "max_agents", "start_size", "max_size", "size_step",
+                        "density")
+"""the random-map settings a --train-files run ignores: given with it, they are refused"""
+
+
 def parse_args(argv=None):
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -1080,6 +1087,12 @@ def parse_args(argv=None):
         if given:
             parser.error("--resume continues a run with its own config and folder; only --updates "
                          f"may change (got {', '.join('--' + k.replace('_', '-') for k in given)})")
+    if overrides.get("train_files"):
+        moot = [k for k in FIXED_BY_TRAIN_FILES if k in overrides]
+        if moot:
+            parser.error(f"--train-files {overrides['train_files']} fixes the maps and agent "
+                         "counts; it does not go with "
+                         f"{', '.join('--' + k.replace('_', '-') for k in moot)}")
     return args, overrides
 
 
@@ -1106,9 +1119,15 @@ def main(argv=None):
             result = train(cfg, out=args.out, progress=not args.no_progress)  # takes the lock
     except KeyboardInterrupt:
         for thread in threading.enumerate():      # the actors finish their round first
-            if thread is not threading.main_thread():
+            if isinstance(thread, Worker):        # (not tqdm's monitor: it never ends)
                 thread.join(timeout=120)
-        sys.exit(interrupted_line(args.resume or args.out))
+        print(interrupted_line(args.resume or args.out), file=sys.stderr, flush=True)
+        sys.stdout.flush()
+        # Not sys.exit: an actor thread that has just returned may still be tearing down
+        # torch's thread-local state, and the interpreter's exit beside it can abort the
+        # process ("terminate called without an active exception"). The lock is released
+        # and every file written whole by now; there is nothing left to clean up.
+        os._exit(1)
     except (ValueError, OSError) as err:
         sys.exit(f"error: {err}")
     c = result["counters"]

@@ -189,6 +189,8 @@ TRAIN = [(f"--{flag}", f"--{flag.split()[0]} must be {wanted}") for flag, wanted
     ("--resume {d}/run --out {d}/x", r"\(got --out\)"),
     ("--out {d}/old_run", "old_run already holds a run .*log.csv.*--resume"),
     ("--resume {d}/crafted_run", "checkpoint.pt is refused: it asks to load exec"),
+    ("--no-curriculum --train-files {d}/bad_instance.npz --max-agents 4 --density 0.2",
+     r"fixes the maps and agent counts; it does not go with --max-agents, --density"),
 ]
 
 
