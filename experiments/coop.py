@@ -9,6 +9,8 @@ the reward the only difference between the arms, paired by seed.
     python -m experiments.coop bay ARM [ARM ...] --seeds 0-9   # the bay study (bay alone)
     python -m experiments.coop bay-fresh ARM --seeds 0-2   # its policies on fresh bay instances
     python -m experiments.coop bay-table           # results/coop_bay.csv, coop_bay_paired.csv
+    python -m experiments.coop pocket ARM [ARM ...] --seeds 0-9   # the same on pocket alone;
+        # pocket-fresh, pocket-table likewise (results/coop/pocket/, results/coop_pocket*.csv)
     python -m experiments.coop pilot ARM [ARM ...] --seeds 100 [--name NAME] [-- FLAG ...]
         # the recipe (and train.py FLAGs after --) tried, never a result of the comparison:
         # its validation log results/coop/pilots/NAME_ARM_sSEED.csv (NAME: "pilot")
@@ -125,24 +127,39 @@ def run(arm: str, seed: int):
     model.copy_atomic(out / "policy.pt", RESULTS / "policies" / f"{arm}_s{seed}.pt")
 
 
-BAY = ["--train-files", "testsets/coop/train/bay.npz", "--val-files", "testsets/coop/val/bay.npz",
-       "--updates", "1200", "--eval-every", "200"]
-"""the bay study (docs/experiments.md §8.5): the recipe on the Theorem 1 corridor alone"""
-BAY_ARMS = ("none", "max0.5", "max0.1675", "average0.5")
-BAY_PRIMARY = ("max0.5", "none")
-"""the bay study's comparison, stated after one pilot seed (100) and before seeds 0-9"""
+def alone(name: str) -> list:
+    """The recipe on one map alone (the bay and pocket studies, docs/experiments.md §8.5-8.6):
+    its train split, 1200 updates, validated on its 40 validation instances every 200."""
+    return ["--train-files", f"testsets/coop/train/{name}.npz",
+            "--val-files", f"testsets/coop/val/{name}.npz", "--updates", "1200", "--eval-every", "200"]
+
+
+BAY = alone("bay")
+STUDIES = {"bay": ("none", "max0.5", "max0.1675", "average0.5"),
+           "pocket": ("none", "max0.5", "max0.1675", "average0.5")}
+"""the one-map studies and their arms, in the order they run; the first two are the primary
+pair: bay's stated after one pilot seed (100) and before seeds 0-9 (§8.5), pocket's carried
+over from bay before any pocket run (§8.6)"""
+BAY_ARMS = STUDIES["bay"]
+BAY_PRIMARY = STUDY_PRIMARY = ("max0.5", "none")
+
+
+def run_study(name: str, arm: str, seed: int):
+    """One seed of one arm on map `name` alone: its test split instance by instance, its
+    validation log and policy under results/coop/NAME/."""
+    out = train_run(RECIPE + ARMS[arm] + alone(name) + ["--seed", str(seed)],
+                    ROOT / "runs" / f"coop_{name}" / f"{arm}_s{seed}",
+                    RESULTS / name / "logs" / f"{arm}_s{seed}.csv")
+    net, _ = model.load_policy(out / "policy.pt")
+    result = dict(arm=arm, seed=seed, flags=RECIPE + ARMS[arm] + alone(name),
+                  test=play(net, split="test", names=(name,)))
+    (RESULTS / name / "policies").mkdir(parents=True, exist_ok=True)
+    model.write_text_atomic(RESULTS / name / f"{arm}_s{seed}.json", json.dumps(result))
+    model.copy_atomic(out / "policy.pt", RESULTS / name / "policies" / f"{arm}_s{seed}.pt")
 
 
 def run_bay(arm: str, seed: int):
-    out = train_run(RECIPE + ARMS[arm] + BAY + ["--seed", str(seed)],
-                    ROOT / "runs" / "coop_bay" / f"{arm}_s{seed}",
-                    RESULTS / "bay" / "logs" / f"{arm}_s{seed}.csv")
-    net, _ = model.load_policy(out / "policy.pt")
-    result = dict(arm=arm, seed=seed, flags=RECIPE + ARMS[arm] + BAY,
-                  test=play(net, split="test", names=("bay",)))
-    (RESULTS / "bay" / "policies").mkdir(parents=True, exist_ok=True)
-    model.write_text_atomic(RESULTS / "bay" / f"{arm}_s{seed}.json", json.dumps(result))
-    model.copy_atomic(out / "policy.pt", RESULTS / "bay" / "policies" / f"{arm}_s{seed}.pt")
+    run_study("bay", arm, seed)
 
 
 def in_train(name: str, starts, goals) -> int:
@@ -153,16 +170,20 @@ def in_train(name: str, starts, goals) -> int:
     return int(sum(key(s, g) in seen for s, g in zip(starts, goals)))
 
 
-def bay_fresh(arm: str, seed: int, instances_seed: int = 4):
-    """The bay policy of (arm, seed) on 200 bay instances from `instances_seed` (no split's
-    seed), with how many of them coincide with a training instance (a short corridor has
-    few distinct starts and goals)."""
-    net, _ = model.load_policy(RESULTS / "bay" / "policies" / f"{arm}_s{seed}.pt")
-    maps, starts, goals = coop_maps.instances("bay", coop_maps.SPLITS["test"][1], instances_seed)
+def study_fresh(name: str, arm: str, seed: int, instances_seed: int = 4):
+    """The policy of (arm, seed) from map `name`'s study on 200 instances from
+    `instances_seed` (no split's seed), with how many of them coincide with a training
+    instance (a short corridor has few distinct starts and goals)."""
+    net, _ = model.load_policy(RESULTS / name / "policies" / f"{arm}_s{seed}.pt")
+    maps, starts, goals = coop_maps.instances(name, coop_maps.SPLITS["test"][1], instances_seed)
     result = dict(arm=arm, seed=seed, instances_seed=instances_seed,
-                  in_train=in_train("bay", starts, goals),
-                  fresh=play(net, seed=instances_seed, names=("bay",)))
-    model.write_text_atomic(RESULTS / "bay" / f"{arm}_s{seed}_fresh.json", json.dumps(result))
+                  in_train=in_train(name, starts, goals),
+                  fresh=play(net, seed=instances_seed, names=(name,)))
+    model.write_text_atomic(RESULTS / name / f"{arm}_s{seed}_fresh.json", json.dumps(result))
+
+
+def bay_fresh(arm: str, seed: int, instances_seed: int = 4):
+    study_fresh("bay", arm, seed, instances_seed)
 
 
 def reached(by_seed: dict, seeds) -> str:
@@ -174,33 +195,39 @@ def reached(by_seed: dict, seeds) -> str:
             f"({np.median([h['minutes_to'] for h in hits]):.1f} min)")
 
 
-def bay_table() -> dict:
-    """The bay study: per arm and seed, test success, average steps and whether agent 0 (who
-    must give way on every bay instance) did, among the solved episodes (a seed with none
-    solved has no share); each arm's success against `none`, paired by seed.
-    Writes results/coop_bay.csv and results/coop_bay_paired.csv; returns {arm: {seed: row}}."""
+def study_table(name: str) -> dict:
+    """Map `name`'s study: per arm and seed, test success, average steps and, among the
+    solved episodes, the share where the agent that should give way (§8.2; instances where
+    either choice is optimal left out) did (a seed with none solved has no share); each
+    arm's success against `none`, paired by seed. Writes results/coop_NAME.csv and
+    results/coop_NAME_paired.csv; returns {arm: {seed: row}}."""
+    should = load_references()[name]["should_give_way"]
     rows, done = [], {}
-    for arm, results in finished(RESULTS / "bay", BAY_ARMS).items():
+    for arm, results in finished(RESULTS / name, STUDIES[name]).items():
         for seed, result in results.items():
-            r = result["test"]["bay"]
+            r = result["test"][name]
             solved = np.array(r["solved"], bool)
-            gave = [g for g, ok in zip(r["gave_way"], solved) if ok]
-            logs = RESULTS / "bay" / "logs"
+            pairs = [(g, w) for g, w, ok in zip(r["gave_way"], should, solved)
+                     if ok and w is not None]
+            logs = RESULTS / name / "logs"
             reach = (updates_to(arm, seed, logs=logs) if (logs / f"{arm}_s{seed}.csv").is_file()
                      else (None, None))
             row = dict(arm=arm, seed=seed, instances=len(solved), success=float(solved.mean()),
                        steps=float(np.mean(r["steps"])), updates_to=reach[0], minutes_to=reach[1],
-                       agent0_gives_way=float(np.mean([g == 0 for g in gave])) if gave
+                       right_agent_gives_way=float(np.mean([g == w for g, w in pairs])) if pairs
                        else float("nan"))
             done.setdefault(arm, {})[seed] = row
             rows.append(row)
     if not rows:
-        sys.exit("no bay seed has finished: python -m experiments.coop bay none max0.5 --seeds 0")
-    model.write_csv_atomic(RESULTS.parent / "coop_bay.csv", rows[0], rows)
-    _, starts, goals = env.load_instances(coop_maps.split_path("test", "bay"))
-    print(f"bay, test split ({len(starts)} instances, {in_train('bay', starts, goals)} of them "
-          "also in the train split): greedy success per seed\n")
-    print(f"| arm | seeds | success per seed | mean ± 95 % t | steps | agent 0 gives way | "
+        sys.exit(f"no {name} seed has finished: python -m experiments.coop {name} none max0.5 "
+                 "--seeds 0")
+    model.write_csv_atomic(RESULTS.parent / f"coop_{name}.csv", rows[0], rows)
+    _, starts, goals = env.load_instances(coop_maps.split_path("test", name))
+    counts = {k: sum(w == k for w in should) for k in (0, 1, None)}
+    print(f"{name}, test split ({len(starts)} instances, {in_train(name, starts, goals)} of them "
+          "also in the train split): greedy success per seed; the agent that should give way is "
+          f"agent 0 on {counts[0]}, agent 1 on {counts[1]}, either on {counts[None]}\n")
+    print(f"| arm | seeds | success per seed | mean ± 95 % t | steps | the right agent gives way | "
           f"updates to {THRESHOLD:.0%} validation |")
     print("|---|---|---|---|---|---|---|")
     for arm, by_seed in done.items():
@@ -209,7 +236,7 @@ def bay_table() -> dict:
               + " ".join(f"{100 * by_seed[s]['success']:.1f}" for s in seeds)
               + f" | {interval([by_seed[s]['success'] for s in seeds], 100, '%')} | "
               f"{interval([by_seed[s]['steps'] for s in seeds], 1, '')} | "
-              f"{interval([by_seed[s]['agent0_gives_way'] for s in seeds], 100, '%')} | "
+              f"{interval([by_seed[s]['right_agent_gives_way'] for s in seeds], 100, '%')} | "
               + reached(by_seed, seeds) + " |")
     paired = []
     for arm in done:
@@ -219,9 +246,10 @@ def bay_table() -> dict:
         p = stats.paired_seeds([done["none"][s]["success"] for s in common],
                                [done[arm][s]["success"] for s in common])
         paired.append(dict(arm=arm, against="none", measure="success", **p))
-    fresh = sorted((RESULTS / "bay").glob("*_fresh.json"))
+    fresh = sorted((RESULTS / name).glob("*_fresh.json"))
     if fresh:
-        print("\nthe same policies on fresh bay instances (`bay-fresh`), against their test split\n")
+        print(f"\nthe same policies on fresh {name} instances (`{name}-fresh`), against their "
+              "test split\n")
         print("| arm | seed | test | fresh (instances seed) | difference ± 95 % (binomial) | "
               "fresh instances also in train |")
         print("|---|---|---|---|---|---|")
@@ -230,16 +258,16 @@ def bay_table() -> dict:
             test = done.get(f["arm"], {}).get(f["seed"])
             if test is None:
                 continue
-            p1, p2 = test["success"], float(np.mean(f["fresh"]["bay"]["solved"]))
-            n1, n2 = test["instances"], len(f["fresh"]["bay"]["solved"])
+            p1, p2 = test["success"], float(np.mean(f["fresh"][name]["solved"]))
+            n1, n2 = test["instances"], len(f["fresh"][name]["solved"])
             half = 1.96 * np.sqrt(p1 * (1 - p1) / n1 + p2 * (1 - p2) / n2)
             print(f"| {f['arm']} | {f['seed']} | {100 * p1:.1f} % | {100 * p2:.1f} % "
                   f"({f['instances_seed']}) | "
                   f"{100 * (p2 - p1):+.1f} ± {100 * half:.1f} | {f['in_train']} of {n2} |")
     if not paired:
-        (RESULTS.parent / "coop_bay_paired.csv").unlink(missing_ok=True)   # none stale
+        (RESULTS.parent / f"coop_{name}_paired.csv").unlink(missing_ok=True)   # none stale
     else:
-        model.write_csv_atomic(RESULTS.parent / "coop_bay_paired.csv", paired[0], paired)
+        model.write_csv_atomic(RESULTS.parent / f"coop_{name}_paired.csv", paired[0], paired)
         print("\npaired over seeds, arm - none (95 % t interval, exact sign-flip p)\n")
         print("| arm | seeds | difference | 95 % interval | p |")
         print("|---|---|---|---|---|")
@@ -247,6 +275,10 @@ def bay_table() -> dict:
             print(f"| {p['arm']} | {p['seeds']} | {100 * p['mean_diff']:+.1f} | "
                   f"[{100 * p['ci_low']:+.1f}, {100 * p['ci_high']:+.1f}] | {p['p']:.3f} |")
     return done
+
+
+def bay_table() -> dict:
+    return study_table("bay")
 
 
 def pilot(arm: str, seed: int, name: str = "pilot", flags=()):
@@ -386,8 +418,8 @@ def table():
 
 
 def main(argv: list):
-    if not argv or argv[0] not in ("references", "run", "fresh", "table", "pilot", "bay",
-                                   "bay-fresh", "bay-table"):
+    studies = [f"{m}{part}" for m in STUDIES for part in ("", "-fresh", "-table")]
+    if not argv or argv[0] not in ["references", "run", "fresh", "table", "pilot"] + studies:
         sys.exit(__doc__ + (f"\nunknown command {argv[0]!r}" if argv else ""))
     if argv[0] == "references":
         refs = references()
@@ -398,8 +430,8 @@ def main(argv: list):
         return
     if argv[0] == "table":
         return table()
-    if argv[0] == "bay-table":
-        return bay_table()
+    if argv[0].endswith("-table") and argv[0][:-len("-table")] in STUDIES:
+        return study_table(argv[0][:-len("-table")])
     name, rest, extra = "pilot", argv[1:], []
     if "--" in rest:
         if argv[0] != "pilot":
@@ -413,7 +445,8 @@ def main(argv: list):
             raise ValueError("--name NAME is for `pilot` only, and needs a value")
         name, rest = rest[at + 1], rest[:at] + rest[at + 2:]
     names, seeds = split_seeds(rest)
-    allowed = BAY_ARMS if argv[0] in ("bay", "bay-fresh") else ARMS
+    study = argv[0].removesuffix("-fresh") if argv[0] in studies else None
+    allowed = STUDIES[study] if study else ARMS
     unknown = [n for n in names if n not in allowed]
     if unknown or not names:
         raise ValueError(f"unknown or no arms {unknown}; choose from {list(allowed)}")
@@ -421,10 +454,8 @@ def main(argv: list):
         for arm in names:
             if argv[0] == "pilot":
                 pilot(arm, seed, name, extra)
-            elif argv[0] == "bay":
-                run_bay(arm, seed)
-            elif argv[0] == "bay-fresh":
-                bay_fresh(arm, seed)
+            elif study:
+                (study_fresh if argv[0].endswith("-fresh") else run_study)(study, arm, seed)
             else:
                 (run if argv[0] == "run" else fresh)(arm, seed)
 

@@ -149,6 +149,8 @@ def test_bay_table_pairs_seeds_and_counts_who_gives_way(tmp_path, monkeypatch, c
     import json
     monkeypatch.setattr(coop, "RESULTS", tmp_path / "coop")
     (tmp_path / "coop" / "bay").mkdir(parents=True)
+    (tmp_path / "coop" / "references_test.json").write_text(
+        json.dumps({"bay": {"should_give_way": [0] * 4}}))
     solved = {"none": [0.5, 0.25, 0.0], "max0.5": [1.0, 0.75, 0.5]}
     for arm, shares in solved.items():
         for seed, share in enumerate(shares):
@@ -163,8 +165,47 @@ def test_bay_table_pairs_seeds_and_counts_who_gives_way(tmp_path, monkeypatch, c
     assert done["max0.5"][1]["success"] == 0.75 and done["none"][2]["success"] == 0.0
     assert "| none | 3 | 50.0 25.0 0.0 | 25.0 ± 62.1 % |" in out
     assert "| max0.5 | 3 | +50.0 | [+50.0, +50.0] | 0.250 |" in out   # 2 of 8 sign patterns
-    assert done["none"][0]["agent0_gives_way"] == 0.5 and done["max0.5"][0]["agent0_gives_way"] == 1
+    assert done["none"][0]["right_agent_gives_way"] == 0.5
+    assert done["max0.5"][0]["right_agent_gives_way"] == 1
     assert (tmp_path / "coop_bay.csv").is_file() and (tmp_path / "coop_bay_paired.csv").is_file()
+
+
+def test_the_pocket_study_counts_the_agent_with_slack(tmp_path, monkeypatch, capsys):
+    """On pocket the agent that should give way differs by instance (coop_maps.should_give_way):
+    the share compares each solved episode with its own instance, leaving out instances where
+    either choice is optimal; `pocket` runs the recipe on pocket's files alone."""
+    import json
+    monkeypatch.setattr(coop, "RESULTS", tmp_path / "coop")
+    (tmp_path / "coop" / "pocket").mkdir(parents=True)
+    (tmp_path / "coop" / "references_test.json").write_text(
+        json.dumps({"pocket": {"should_give_way": [0, 1, None, 1]}}))
+    for arm, gave in (("none", [0, 0, 1, 0]), ("max0.5", [0, 1, 0, 1])):
+        for seed in (0, 1):
+            solved = [1, 1, 1, seed]           # seed 0 fails the fourth instance
+            test = {"pocket": dict(solved=solved, steps=[10, 10, 10, 10 if seed else 64],
+                                   gave_way=gave)}
+            (tmp_path / "coop" / "pocket" / f"{arm}_s{seed}.json").write_text(
+                json.dumps(dict(arm=arm, seed=seed, test=test)))
+    done = coop.study_table("pocket")
+    out = capsys.readouterr().out
+    assert "agent 0 on 1, agent 1 on 2, either on 1" in out
+    assert done["none"][0]["right_agent_gives_way"] == 0.5      # right on 1 of instances 0, 1
+    assert done["none"][1]["right_agent_gives_way"] == 1 / 3    # and wrong on instance 3
+    assert done["max0.5"][1]["right_agent_gives_way"] == 1.0
+    assert (tmp_path / "coop_pocket.csv").is_file()
+    calls = []
+    monkeypatch.setattr(coop, "train_run",
+                        lambda flags, out, log: calls.append((flags, out, log)) or out)
+    monkeypatch.setattr(coop.model, "load_policy", lambda path: (_ for _ in ()).throw(
+        RuntimeError("stop here")))
+    with pytest.raises(RuntimeError, match="stop here"):
+        coop.main(["pocket", "max0.5", "--seeds", "2"])
+    flags, out_dir, log = calls[0]
+    assert flags[-len(coop.alone("pocket")) - 2:-2] == coop.alone("pocket")
+    assert "testsets/coop/train/pocket.npz" in flags and flags[-2:] == ["--seed", "2"]
+    assert log.relative_to(coop.RESULTS).as_posix() == "pocket/logs/max0.5_s2.csv"
+    with pytest.raises(ValueError, match="unknown or no arms"):
+        coop.main(["pocket", "average0.1675", "--seeds", "0"])
 
 
 def test_a_bay_seed_leaves_its_result_and_policy_in_a_fresh_folder(tmp_path, monkeypatch):
