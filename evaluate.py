@@ -380,10 +380,11 @@ def plot_log(path, out_png=None):
 
 
 def animate(obstacles, starts, goals, policies: dict, out, max_steps: int,
-            conflict: str = "paper", fps: int = 8, dpi: int = 80) -> int:
+            conflict: str = "paper", fps: int = 8, dpi: int | None = None) -> int:
     """A GIF (Pillow) of one instance under each policy side by side
     ({title: policy}), drawn by env.render; a panel whose episode ended holds
-    its last frame. Returns the number of frames."""
+    its last frame. `dpi`: by default at least 14 pixels a cell (a 40x40 map's
+    panel 560 pixels wide, not 320). Returns the number of frames."""
     import types
     from matplotlib.animation import FuncAnimation, PillowWriter
     from matplotlib.figure import Figure
@@ -408,6 +409,8 @@ def animate(obstacles, starts, goals, policies: dict, out, max_steps: int,
             env.render(state, ax, title=f"{title}\nt = {last}{end}")
         return list(axes)
 
+    if dpi is None:
+        dpi = max(80, round(14 * max(np.shape(obstacles)) / 4.0))     # a panel is 4 inches
     FuncAnimation(fig, draw, frames=frames).save(out, writer=PillowWriter(fps=fps), dpi=dpi)
     return frames
 

@@ -425,6 +425,17 @@ def test_gif_of_one_instance_under_two_policies(tmp_path):
     assert bad.returncode != 0 and "--versus goes with --gif" in bad.stderr
 
 
+def test_a_gif_of_a_big_map_has_readable_cells(tmp_path):
+    """At least 14 pixels a cell: a 40x40 map's panel 560 pixels wide (80 dpi gave 8)."""
+    import evaluate
+    maps, starts, goals = E.generate_instances(40, 4, 1, 0.2, seed=0)
+    frames = evaluate.animate(maps[0], starts[0], goals[0], {"greedy": "greedy"},
+                              tmp_path / "big.gif", max_steps=2)
+    from PIL import Image
+    with Image.open(tmp_path / "big.gif") as im:
+        assert im.n_frames == frames and im.size[0] >= 40 * 14
+
+
 # ---------------------------------------------------------------- issue 17 pieces
 
 def test_random_ties_are_seeded_and_change_only_tied_choices():
