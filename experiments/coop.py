@@ -198,7 +198,8 @@ def reached(by_seed: dict, seeds) -> str:
 def study_table(name: str) -> dict:
     """Map `name`'s study: per arm and seed, test success, average steps and, among the
     solved episodes, the share where the agent that should give way (§8.2; instances where
-    either choice is optimal left out) did (a seed with none solved has no share); each
+    either choice is optimal left out) did, and the share where agent 0 did (a seed with
+    none solved has neither); each
     arm's success against `none`, paired by seed. Writes results/coop_NAME.csv and
     results/coop_NAME_paired.csv; returns {arm: {seed: row}}."""
     should = load_references()[name]["should_give_way"]
@@ -209,12 +210,15 @@ def study_table(name: str) -> dict:
             solved = np.array(r["solved"], bool)
             pairs = [(g, w) for g, w, ok in zip(r["gave_way"], should, solved)
                      if ok and w is not None]
+            gave = [g for g, ok in zip(r["gave_way"], solved) if ok]
             logs = RESULTS / name / "logs"
             reach = (updates_to(arm, seed, logs=logs) if (logs / f"{arm}_s{seed}.csv").is_file()
                      else (None, None))
             row = dict(arm=arm, seed=seed, instances=len(solved), success=float(solved.mean()),
                        steps=float(np.mean(r["steps"])), updates_to=reach[0], minutes_to=reach[1],
                        right_agent_gives_way=float(np.mean([g == w for g, w in pairs])) if pairs
+                       else float("nan"),
+                       agent0_gives_way=float(np.mean([g == 0 for g in gave])) if gave
                        else float("nan"))
             done.setdefault(arm, {})[seed] = row
             rows.append(row)
@@ -228,8 +232,8 @@ def study_table(name: str) -> dict:
           "also in the train split): greedy success per seed; the agent that should give way is "
           f"agent 0 on {counts[0]}, agent 1 on {counts[1]}, either on {counts[None]}\n")
     print(f"| arm | seeds | success per seed | mean ± 95 % t | steps | the right agent gives way | "
-          f"updates to {THRESHOLD:.0%} validation |")
-    print("|---|---|---|---|---|---|---|")
+          f"agent 0 gives way | updates to {THRESHOLD:.0%} validation |")
+    print("|---|---|---|---|---|---|---|---|")
     for arm, by_seed in done.items():
         seeds = sorted(by_seed)
         print(f"| {arm} | {len(seeds)} | "
@@ -237,6 +241,7 @@ def study_table(name: str) -> dict:
               + f" | {interval([by_seed[s]['success'] for s in seeds], 100, '%')} | "
               f"{interval([by_seed[s]['steps'] for s in seeds], 1, '')} | "
               f"{interval([by_seed[s]['right_agent_gives_way'] for s in seeds], 100, '%')} | "
+              f"{interval([by_seed[s]['agent0_gives_way'] for s in seeds], 100, '%')} | "
               + reached(by_seed, seeds) + " |")
     paired = []
     for arm in done:

@@ -776,29 +776,40 @@ def coop_maps_figure(split: str = "test", index: int = 0):
     return fig
 
 
-def bay_choice(alphas=(0.0, 0.1675, 0.5)) -> str:
-    """Agent 0 on its goal under the bay, agent 1 just left of it wanting to pass: agent 0's
-    one-step shaped reward (Eq. 1) for staying or stepping up into the bay, agent 1 waiting
-    or pushing right, under each term and alpha. A markdown table."""
+def corridor_choice(name: str, positions, goals, pushes: int, alphas=(0.0, 0.1675, 0.5)) -> str:
+    """Agent 0 under the corridor's one-cell bay or pocket, agent 1 beside it wanting to
+    pass: agent 0's one-step shaped reward (Eq. 1) for staying or stepping up, agent 1
+    waiting or pushing into it (action `pushes`), under each term and alpha. A markdown table."""
     import cors
     import env
     from experiments import coop_maps
-    grid, _ = coop_maps.drawn("bay")
-    state = env.GridEnv(grid, [(1, 5), (1, 4)], [(1, 5), (1, 10)])
+    grid, _ = coop_maps.drawn(name)
+    state = env.GridEnv(grid, positions, goals)
     eq5 = cors.max_neighbour_table(state)[0]                     # agent 0's Eq. 5 term per action
     lines = ["| agent 0 | agent 1 | own reward r⁰ | r¹ | Eq. 5 term | "
              + " | ".join(f"α = {a:g}: Eq. 2 / Eq. 5" for a in alphas) + " |",
              "|---|---|---|---|---|" + "---|" * len(alphas)]
     for a0 in (0, 1):
-        for a1 in (0, 4):
+        for a1 in (0, pushes):
             nxt, hit = env.step_positions(grid, state.positions, [a0, a1])
             r = env.step_rewards(state.rewards, state.dist, state.positions, nxt,
                                  np.array([a0, a1]), hit, state.goals)
             cells = [f"{(1 - a) * r[0] + a * r[1]:+.4f} / {(1 - a) * r[0] + a * eq5[a0]:+.4f}"
                      for a in alphas]
-            lines.append(f"| {env.ACTIONS[a0]} | {'wait' if a1 == 0 else 'push right'} | "
+            lines.append(f"| {env.ACTIONS[a0]} | {'wait' if a1 == 0 else 'push ' + env.ACTIONS[a1]} | "
                          f"{r[0]:+.3f} | {r[1]:+.3f} | {eq5[a0]:+.3f} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def bay_choice(alphas=(0.0, 0.1675, 0.5)) -> str:
+    """`bay`: agent 0 on its goal under the bay, agent 1 just left of it going right."""
+    return corridor_choice("bay", [(1, 5), (1, 4)], [(1, 5), (1, 10)], 4, alphas)
+
+
+def pocket_choice(alphas=(0.0, 0.1675, 0.5)) -> str:
+    """`pocket`: agent 0 under the pocket going right, agent 1 just right of it going left;
+    neither is on its goal (docs/experiments.md §8.6)."""
+    return corridor_choice("pocket", [(1, 5), (1, 6)], [(1, 10), (1, 0)], 3, alphas)
 
 
 BAY_EPISODE = dict(policies={"α = 0 (none)": "results/coop/pilots/bay6_none_s100.pt",

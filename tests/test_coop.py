@@ -192,6 +192,7 @@ def test_the_pocket_study_counts_the_agent_with_slack(tmp_path, monkeypatch, cap
     assert done["none"][0]["right_agent_gives_way"] == 0.5      # right on 1 of instances 0, 1
     assert done["none"][1]["right_agent_gives_way"] == 1 / 3    # and wrong on instance 3
     assert done["max0.5"][1]["right_agent_gives_way"] == 1.0
+    assert done["none"][0]["agent0_gives_way"] == 2 / 3 and done["max0.5"][1]["agent0_gives_way"] == 0.5
     assert (tmp_path / "coop_pocket.csv").is_file()
     calls = []
     monkeypatch.setattr(coop, "train_run",
