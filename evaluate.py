@@ -379,12 +379,20 @@ def plot_log(path, out_png=None):
     return fig
 
 
+def readable_dpi(fig, ax, shape, pixels: int = 14) -> int:
+    """The dpi at which a map of `shape` drawn in `ax` (square cells) gets `pixels` a cell."""
+    box = ax.get_position()                                            # figure fractions
+    cell = min(box.width * fig.get_figwidth() / shape[1],
+               box.height * fig.get_figheight() / shape[0])              # inches
+    return max(80, math.ceil(pixels / cell))
+
+
 def animate(obstacles, starts, goals, policies: dict, out, max_steps: int,
             conflict: str = "paper", fps: int = 8, dpi: int | None = None) -> int:
     """A GIF (Pillow) of one instance under each policy side by side
     ({title: policy}), drawn by env.render; a panel whose episode ended holds
-    its last frame. `dpi`: by default at least 14 pixels a cell (a 40x40 map's
-    panel 560 pixels wide, not 320). Returns the number of frames."""
+    its last frame. `dpi`: by default at least 14 pixels a cell (80 dpi gave a
+    40x40 map 8). Returns the number of frames."""
     import types
     from matplotlib.animation import FuncAnimation, PillowWriter
     from matplotlib.figure import Figure
@@ -409,8 +417,7 @@ def animate(obstacles, starts, goals, policies: dict, out, max_steps: int,
             env.render(state, ax, title=f"{title}\nt = {last}{end}")
         return list(axes)
 
-    if dpi is None:
-        dpi = max(80, round(14 * max(np.shape(obstacles)) / 4.0))     # a panel is 4 inches
+    dpi = readable_dpi(fig, axes[0], np.shape(obstacles)) if dpi is None else dpi
     FuncAnimation(fig, draw, frames=frames).save(out, writer=PillowWriter(fps=fps), dpi=dpi)
     return frames
 

@@ -1056,7 +1056,8 @@ def _comma_separated(item: type):
 
 FIXED_BY_TRAIN_FILES = ("start_agents", "max_agents", "start_size", "max_size", "size_step",
                         "density")
-"""the random-map settings a --train-files run ignores: given with it, they are refused"""
+"""the random-map settings a --train-files run ignores: given with it on the command line,
+they are refused (a Config built in code is not checked for them)"""
 
 
 def parse_args(argv=None):
@@ -1109,6 +1110,8 @@ def interrupted_line(out) -> str:
 
 
 def main(argv=None):
+    """The command line. Ctrl-C ends the process itself (os._exit, below) after its one
+    line: call train() from code, not main()."""
     args, overrides = parse_args(argv)
     try:
         if args.resume is not None:
@@ -1120,9 +1123,12 @@ def main(argv=None):
     except KeyboardInterrupt:
         for thread in threading.enumerate():      # the actors finish their round first
             if isinstance(thread, Worker):        # (not tqdm's monitor: it never ends)
-                thread.join(timeout=120)
+                threading.Thread.join(thread, timeout=120)   # not Worker.join: no re-raise
         print(interrupted_line(args.resume or args.out), file=sys.stderr, flush=True)
-        sys.stdout.flush()
+        try:
+            sys.stdout.flush()
+        except OSError:                           # stdout closed (| head): nothing to keep
+            pass
         # Not sys.exit: an actor thread that has just returned may still be tearing down
         # torch's thread-local state, and the interpreter's exit beside it can abort the
         # process ("terminate called without an active exception"). The lock is released

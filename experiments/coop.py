@@ -141,7 +141,8 @@ STUDIES = {"bay": ("none", "max0.5", "max0.1675", "average0.5"),
 pair: bay's stated after one pilot seed (100) and before seeds 0-9 (§8.5), pocket's carried
 over from bay before any pocket run (§8.6)"""
 BAY_ARMS = STUDIES["bay"]
-BAY_PRIMARY = STUDY_PRIMARY = ("max0.5", "none")
+STUDY_PRIMARY = ("max0.5", "none")
+"""every one-map study's primary comparison: max0.5 - none"""
 
 
 def run_study(name: str, arm: str, seed: int):
@@ -202,12 +203,15 @@ def study_table(name: str) -> dict:
     none solved has neither); each
     arm's success against `none`, paired by seed. Writes results/coop_NAME.csv and
     results/coop_NAME_paired.csv; returns {arm: {seed: row}}."""
-    should = load_references()[name]["should_give_way"]
+    should = load_references()[name]["should_give_way"]      # one per test instance
     rows, done = [], {}
     for arm, results in finished(RESULTS / name, STUDIES[name]).items():
         for seed, result in results.items():
             r = result["test"][name]
             solved = np.array(r["solved"], bool)
+            if len(solved) != len(should):
+                raise ValueError(f"{name} {arm} seed {seed}: {len(solved)} test episodes, but "
+                                 f"the references hold {len(should)} instances")
             pairs = [(g, w) for g, w, ok in zip(r["gave_way"], should, solved)
                      if ok and w is not None]
             gave = [g for g, ok in zip(r["gave_way"], solved) if ok]

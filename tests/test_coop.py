@@ -150,7 +150,7 @@ def test_bay_table_pairs_seeds_and_counts_who_gives_way(tmp_path, monkeypatch, c
     monkeypatch.setattr(coop, "RESULTS", tmp_path / "coop")
     (tmp_path / "coop" / "bay").mkdir(parents=True)
     (tmp_path / "coop" / "references_test.json").write_text(
-        json.dumps({"bay": {"should_give_way": [0] * 4}}))
+        json.dumps({"bay": {"should_give_way": [0] * 4}}))     # the fake results' 4 instances
     solved = {"none": [0.5, 0.25, 0.0], "max0.5": [1.0, 0.75, 0.5]}
     for arm, shares in solved.items():
         for seed, share in enumerate(shares):
@@ -207,6 +207,23 @@ def test_the_pocket_study_counts_the_agent_with_slack(tmp_path, monkeypatch, cap
     assert log.relative_to(coop.RESULTS).as_posix() == "pocket/logs/max0.5_s2.csv"
     with pytest.raises(ValueError, match="unknown or no arms"):
         coop.main(["pocket", "average0.1675", "--seeds", "0"])
+    (tmp_path / "coop" / "references_test.json").write_text(
+        json.dumps({"pocket": {"should_give_way": [0, 1, None]}}))
+    with pytest.raises(ValueError, match="4 test episodes, but the references hold 3"):
+        coop.study_table("pocket")
+
+
+def test_pocket_one_step_shows_the_standoff_costs_both():
+    """lessons.pocket_choice (notebook 04 part 6, docs/experiments.md §8.6): under plain
+    rewards staying and stepping aside cost agent 0 the same; Eq. 5 tilts it by alpha x 0.005."""
+    import sys
+    from experiments.runner import ROOT
+    sys.path.insert(0, str(ROOT / "notebooks"))
+    import lessons
+    text = lessons.pocket_choice()
+    assert "| stay | wait | -0.075 | -0.075 | -0.075 | -0.0750 / -0.0750 |" in text
+    assert text.splitlines()[4].startswith("| up | wait | -0.075 | -0.075 | -0.070 |")
+    assert text.splitlines()[4].endswith("-0.0750 / -0.0725 |")
 
 
 def test_a_bay_seed_leaves_its_result_and_policy_in_a_fresh_folder(tmp_path, monkeypatch):

@@ -425,15 +425,24 @@ def test_gif_of_one_instance_under_two_policies(tmp_path):
     assert bad.returncode != 0 and "--versus goes with --gif" in bad.stderr
 
 
-def test_a_gif_of_a_big_map_has_readable_cells(tmp_path):
-    """At least 14 pixels a cell: a 40x40 map's panel 560 pixels wide (80 dpi gave 8)."""
+def test_a_gif_of_a_big_map_has_readable_cells(tmp_path, monkeypatch):
+    """At least 14 pixels a cell of the drawn map (80 dpi gave a 40x40 map 8), two panels."""
     import evaluate
+    seen = []
+    real = evaluate.readable_dpi
+    monkeypatch.setattr(evaluate, "readable_dpi",
+                        lambda fig, ax, shape: seen.append((fig, ax, real(fig, ax, shape)))
+                        or seen[-1][2])
     maps, starts, goals = E.generate_instances(40, 4, 1, 0.2, seed=0)
-    frames = evaluate.animate(maps[0], starts[0], goals[0], {"greedy": "greedy"},
+    frames = evaluate.animate(maps[0], starts[0], goals[0], {"a": "greedy", "b": "pibt"},
                               tmp_path / "big.gif", max_steps=2)
+    (fig, ax, dpi), = seen
+    fig.set_dpi(dpi)
+    box = ax.get_window_extent()                   # pixels, as the last frame was drawn
+    assert min(box.width, box.height) / 40 >= 14
     from PIL import Image
     with Image.open(tmp_path / "big.gif") as im:
-        assert im.n_frames == frames and im.size[0] >= 40 * 14
+        assert im.n_frames == frames and im.size[0] > im.size[1]
 
 
 # ---------------------------------------------------------------- issue 17 pieces
