@@ -174,6 +174,12 @@ def test_04_prints_the_benchmark_references(outputs):
     assert "| up | wait | -0.075 | -0.075 | -0.070 | -0.0750 / -0.0750 | -0.0750 / -0.0742 |" in text
     # the bay study's ten paired seeds (results/coop/bay/): Eq. 5 at alpha 0.5 against none
     assert "| max0.5 | 10 | +77.0 | [+54.8, +99.3] | 0.002 |" in text
+    assert "| max0.1675 | 10 | +11.1 | [-4.9, +27.2] | 0.250 |" in text       # the paper's alpha
+    assert "| average0.5 | 10 | +8.8 | [-12.4, +29.9] | 0.375 |" in text      # Eq. 2
+    # pocket (results/coop/pocket/): blocking costs both under plain rewards, yet Eq. 5 helps
+    assert ("| stay | wait | -0.075 | -0.075 | -0.075 | -0.0750 / -0.0750 | -0.0750 / -0.0750 | "
+            "-0.0750 / -0.0750 |") in text                # bay's stand was +0.000
+    assert "| max0.5 | 10 | +57.0 | [+25.5, +88.4] | 0.008 |" in text
     # the bay episode: the pilot's plain-reward arm blocks, its Eq. 5 arm gives way like PIBT
     assert "α = 0 (none): not solved; agent 0 enters the bay: no" in text
     assert "α = 0.5 (Eq. 5): solved in 9 steps; agent 0 enters the bay: yes, at t = 3" in text
