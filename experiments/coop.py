@@ -430,6 +430,7 @@ def main(argv: list):
     studies = [f"{m}{part}" for m in STUDIES for part in ("", "-fresh", "-table")]
     if not argv or argv[0] not in ["references", "run", "fresh", "table", "pilot"] + studies:
         sys.exit(__doc__ + (f"\nunknown command {argv[0]!r}" if argv else ""))
+    study, _, part = argv[0].partition("-") if argv[0] in studies else (None, "", "")
     if argv[0] == "references":
         refs = references()
         for name, r in refs.items():
@@ -439,8 +440,8 @@ def main(argv: list):
         return
     if argv[0] == "table":
         return table()
-    if argv[0].endswith("-table") and argv[0][:-len("-table")] in STUDIES:
-        return study_table(argv[0][:-len("-table")])
+    if part == "table":
+        return study_table(study)
     name, rest, extra = "pilot", argv[1:], []
     if "--" in rest:
         if argv[0] != "pilot":
@@ -454,7 +455,6 @@ def main(argv: list):
             raise ValueError("--name NAME is for `pilot` only, and needs a value")
         name, rest = rest[at + 1], rest[:at] + rest[at + 2:]
     names, seeds = split_seeds(rest)
-    study = argv[0].removesuffix("-fresh") if argv[0] in studies else None
     allowed = STUDIES[study] if study else ARMS
     unknown = [n for n in names if n not in allowed]
     if unknown or not names:
@@ -464,7 +464,7 @@ def main(argv: list):
             if argv[0] == "pilot":
                 pilot(arm, seed, name, extra)
             elif study:
-                (study_fresh if argv[0].endswith("-fresh") else run_study)(study, arm, seed)
+                (study_fresh if part == "fresh" else run_study)(study, arm, seed)
             else:
                 (run if argv[0] == "run" else fresh)(arm, seed)
 
