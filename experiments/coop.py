@@ -128,7 +128,7 @@ def run(arm: str, seed: int):
 
 
 def alone(name: str) -> list:
-    """The recipe on one map alone (the bay and pocket studies, docs/experiments.md §8.5-8.6):
+    """The recipe on one map alone (the one-map studies, docs/experiments.md §8.5-8.7):
     its train split, 1200 updates, validated on its 40 validation instances every 200."""
     return ["--train-files", f"testsets/coop/train/{name}.npz",
             "--val-files", f"testsets/coop/val/{name}.npz", "--updates", "1200", "--eval-every", "200"]
@@ -136,10 +136,11 @@ def alone(name: str) -> list:
 
 BAY = alone("bay")
 STUDIES = {"bay": ("none", "max0.5", "max0.1675", "average0.5"),
-           "pocket": ("none", "max0.5", "max0.1675", "average0.5")}
+           "pocket": ("none", "max0.5", "max0.1675", "average0.5"),
+           "door": ("none", "max0.5", "max0.1675", "average0.5")}
 """the one-map studies and their arms, in the order they run; the first two are the primary
-pair: bay's stated after one pilot seed (100) and before seeds 0-9 (§8.5), pocket's carried
-over from bay before any pocket run (§8.6)"""
+pair: bay's stated after one pilot seed (100) and before seeds 0-9 (§8.5), pocket's and
+door's carried over from bay before any run on their map (§8.6, §8.7)"""
 BAY_ARMS = STUDIES["bay"]
 STUDY_PRIMARY = ("max0.5", "none")
 """every one-map study's primary comparison: max0.5 - none"""

@@ -776,10 +776,12 @@ def coop_maps_figure(split: str = "test", index: int = 0):
     return fig
 
 
-def corridor_choice(name: str, positions, goals, pushes: int, alphas=(0.0, 0.1675, 0.5)) -> str:
-    """Agent 0 under the corridor's one-cell bay or pocket, agent 1 beside it wanting to
-    pass: agent 0's one-step shaped reward (Eq. 1) for staying or stepping up, agent 1
-    waiting or pushing into it (action `pushes`), under each term and alpha. A markdown table."""
+def corridor_choice(name: str, positions, goals, pushes: int, alphas=(0.0, 0.1675, 0.5),
+                    aside: int = 1) -> str:
+    """Agent 0 blocking agent 1's way (under the corridor's bay or pocket, or in the door):
+    agent 0's one-step shaped reward (Eq. 1) for staying or giving way (action `aside`, up
+    by default), agent 1 waiting or pushing into it (action `pushes`), under each term and
+    alpha. A markdown table."""
     import cors
     import env
     from experiments import coop_maps
@@ -789,7 +791,7 @@ def corridor_choice(name: str, positions, goals, pushes: int, alphas=(0.0, 0.167
     lines = ["| agent 0 | agent 1 | own reward r⁰ | r¹ | Eq. 5 term | "
              + " | ".join(f"α = {a:g}: Eq. 2 / Eq. 5" for a in alphas) + " |",
              "|---|---|---|---|---|" + "---|" * len(alphas)]
-    for a0 in (0, 1):
+    for a0 in (0, aside):
         for a1 in (0, pushes):
             nxt, hit = env.step_positions(grid, state.positions, [a0, a1])
             r = env.step_rewards(state.rewards, state.dist, state.positions, nxt,
@@ -810,6 +812,12 @@ def pocket_choice(alphas=(0.0, 0.1675, 0.5)) -> str:
     """`pocket`: agent 0 under the pocket going right, agent 1 just right of it going left;
     neither is on its goal (docs/experiments.md §8.6)."""
     return corridor_choice("pocket", [(1, 5), (1, 6)], [(1, 10), (1, 0)], 3, alphas)
+
+
+def door_choice(alphas=(0.0, 0.1675, 0.5)) -> str:
+    """`door`: agent 0 in the door going to the right room, agent 1 just right of it going
+    to the left room; giving way is agent 0 stepping back left (docs/experiments.md §8.7)."""
+    return corridor_choice("door", [(2, 4), (2, 5)], [(2, 8), (2, 0)], 3, alphas, aside=3)
 
 
 BAY_EPISODE = dict(policies={"α = 0 (none)": "results/coop/pilots/bay6_none_s100.pt",

@@ -226,6 +226,26 @@ def test_pocket_one_step_shows_the_standoff_costs_both():
     assert text.splitlines()[4].endswith("-0.0750 / -0.0725 |")
 
 
+def test_door_one_step_is_pocket_s_with_a_step_back(monkeypatch):
+    """lessons.door_choice (docs/experiments.md §8.7): agent 0 in the door gives way by
+    stepping back left; under plain rewards that costs it what blocking costs, and `door`
+    runs the recipe on door's files alone."""
+    import sys
+    from experiments.runner import ROOT
+    sys.path.insert(0, str(ROOT / "notebooks"))
+    import lessons
+    lines = lessons.door_choice().splitlines()
+    assert lines[4].startswith("| left | wait | -0.075 | -0.075 | -0.070 |")
+    assert lines[3].startswith("| stay | push left | -0.075 | -0.500 | -0.075 |")
+    assert lines[4].endswith("-0.0750 / -0.0725 |")
+    calls = []
+    monkeypatch.setattr(coop, "run_study", lambda *a: calls.append(a))
+    coop.main(["door", "none", "max0.5", "--seeds", "0-1"])
+    assert calls == [("door", "none", 0), ("door", "max0.5", 0), ("door", "none", 1),
+                     ("door", "max0.5", 1)]
+    assert "testsets/coop/val/door.npz" in coop.alone("door")
+
+
 def test_a_bay_seed_leaves_its_result_and_policy_in_a_fresh_folder(tmp_path, monkeypatch):
     """run_bay on a results folder with no policies/ yet (a fresh clone's first seed)."""
     import dataclasses
