@@ -85,6 +85,8 @@ RUNS = {
                    ["--agent-steps-per-update", "16", "--updates", "2000", "--eval-every", "100"]),
     "act16-lr-gamma95-long": ("discount on top of act16-lr, longer", "0.95, 2000 updates",
                               on_act16_lr(2000, "--gamma", "0.95")),
+    "act16-lr-gamma90-long": ("discount on top of act16-lr, longer", "0.90, 2000 updates",
+                              on_act16_lr(2000, "--gamma", "0.9")),
     "act16-lr-gamma95-ema": ("Polyak-averaged weights validated, on act16-lr-gamma95-long",
                              "--ema 0.99 (online weights), 2000 updates",
                              on_act16_lr(2000, "--gamma", "0.95", "--ema", "0.99")),
