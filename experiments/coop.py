@@ -55,6 +55,9 @@ RECIPE = ["--preset", "cpu", "--prior", "none", "--demo-envs", "0", "--no-curric
           "--gamma", "0.95", "--init", START, "--threads", "1", "--no-overlap"]
 """the small-map IQL recipe of docs/experiments.md §8.1 (experiments/small_iql.py): the ladder's
 gamma 0.95, from its second rung's weights (START)"""
+MIXTURE = ["--updates", "6000", "--eval-every", "1000"]
+"""the comparison's budget on the whole mixture (docs/experiments.md §8.3-8.4): 4x RECIPE's
+1500 updates, stated after the seventh pilot and before any arm ran"""
 ARMS = {
     "none": ["--term", "none"],
     "average0.1675": ["--term", "average", "--alpha", str(cors.PAPER_ALPHA)],
@@ -118,10 +121,11 @@ def load_references(split: str = "test") -> dict:
 
 
 def run(arm: str, seed: int):
-    out = train_run(RECIPE + ARMS[arm] + ["--seed", str(seed)],
+    out = train_run(RECIPE + MIXTURE + ARMS[arm] + ["--seed", str(seed)],
                     ROOT / "runs" / "coop" / f"{arm}_s{seed}", RESULTS / "logs" / f"{arm}_s{seed}.csv")
     net, _ = model.load_policy(out / "policy.pt")
-    result = dict(arm=arm, seed=seed, flags=RECIPE + ARMS[arm], test=play(net, split="test"))
+    result = dict(arm=arm, seed=seed, flags=RECIPE + MIXTURE + ARMS[arm],
+                  test=play(net, split="test"))
     (RESULTS / "policies").mkdir(parents=True, exist_ok=True)
     model.write_text_atomic(RESULTS / f"{arm}_s{seed}.json", json.dumps(result))
     model.copy_atomic(out / "policy.pt", RESULTS / "policies" / f"{arm}_s{seed}.pt")

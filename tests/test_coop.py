@@ -267,3 +267,21 @@ def test_a_bay_seed_leaves_its_result_and_policy_in_a_fresh_folder(tmp_path, mon
     result = json.loads((tmp_path / "coop" / "bay" / "none_s3.json").read_text())
     assert result["flags"][-len(coop.BAY):] == coop.BAY and len(result["test"]["bay"]["solved"]) == 200
     assert (tmp_path / "coop" / "bay" / "policies" / "none_s3.pt").is_file()
+
+
+def test_the_mixture_comparison_runs_the_stated_budget(monkeypatch):
+    """coop.run trains on the whole mixture for coop.MIXTURE's 6000 updates (§8.3, stated
+    after the seventh pilot): its flags come after RECIPE's 1500, so they are the ones used."""
+    seen = []
+
+    def fake_train_run(flags, out, log):
+        seen.append(flags)
+        raise RuntimeError("stop here")
+
+    monkeypatch.setattr(coop, "train_run", fake_train_run)
+    with pytest.raises(RuntimeError, match="stop here"):
+        coop.run("max0.1675", 0)
+    flags = seen[0]
+    last = len(flags) - 1 - flags[::-1].index("--updates")
+    assert flags[last + 1] == "6000" and "testsets/coop/train" in flags
+    assert flags[-2:] == ["--seed", "0"] and "max" in flags
