@@ -11,6 +11,8 @@ the reward the only difference between the arms, paired by seed.
     python -m experiments.coop bay-table           # results/coop_bay.csv, coop_bay_paired.csv
     python -m experiments.coop pocket ARM [ARM ...] --seeds 0-9   # the same on pocket alone;
         # pocket-fresh, pocket-table likewise (results/coop/pocket/, results/coop_pocket*.csv)
+    python -m experiments.coop door ARM [ARM ...] --seeds 0-9     # the same on door alone;
+        # door-fresh, door-table likewise (results/coop/door/, results/coop_door*.csv)
     python -m experiments.coop pilot ARM [ARM ...] --seeds 100 [--name NAME] [-- FLAG ...]
         # the recipe (and train.py FLAGs after --) tried, never a result of the comparison:
         # its validation log results/coop/pilots/NAME_ARM_sSEED.csv (NAME: "pilot")
@@ -349,6 +351,15 @@ def updates_to(arm: str, seed: int, threshold: float = THRESHOLD, logs=None):
     if not len(hit):
         return None, None
     return int(log["update"][hit[0]]), float(log["wall_s"][hit[0]] / 60)
+
+
+def exploring_success(name: str, arm: str, seed: int, upto: int = 200) -> float:
+    """The exploring actors' success early in one study run: the mean of its log's `success`
+    column (episodes solved among those ended in each 25-update row) up to update `upto`,
+    rows without an ended episode left out; nan if there are none."""
+    log = evaluate.read_log(RESULTS / name / "logs" / f"{arm}_s{seed}.csv")
+    rows = (log["update"] <= upto) & np.isfinite(log["success"])
+    return float(log["success"][rows].mean()) if rows.any() else float("nan")
 
 
 def interval(values, scale: float = 1.0, unit: str | None = None) -> str:

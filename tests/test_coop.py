@@ -234,6 +234,8 @@ def test_door_one_step_is_pocket_s_with_a_step_back(monkeypatch):
     from experiments.runner import ROOT
     sys.path.insert(0, str(ROOT / "notebooks"))
     import lessons
+    from experiments import coop_maps
+    assert coop_maps.drawn("door")[1].tolist() == [[2, 4]]      # (2, 4) is the door cell
     lines = lessons.door_choice().splitlines()
     assert lines[4].startswith("| left | wait | -0.075 | -0.075 | -0.070 |")
     assert lines[3].startswith("| stay | push left | -0.075 | -0.500 | -0.075 |")
@@ -284,4 +286,19 @@ def test_the_mixture_comparison_runs_the_stated_budget(monkeypatch):
     flags = seen[0]
     last = len(flags) - 1 - flags[::-1].index("--updates")
     assert flags[last + 1] == "6000" and "testsets/coop/train" in flags
+    every = len(flags) - 1 - flags[::-1].index("--eval-every")
+    assert flags[every + 1] == "1000"
     assert flags[-2:] == ["--seed", "0"] and "max" in flags
+
+
+def test_exploring_success_reads_the_early_rows_only(tmp_path, monkeypatch):
+    """coop.exploring_success (docs/experiments.md §8.7): the mean of the log's `success`
+    rows up to update 200, rows where no episode ended (nan) left out."""
+    monkeypatch.setattr(coop, "RESULTS", tmp_path)
+    (tmp_path / "door" / "logs").mkdir(parents=True)
+    (tmp_path / "door" / "logs" / "none_s0.csv").write_text(
+        "update,success\n25,0.5\n50,nan\n200,1.0\n225,0.0\n")
+    assert coop.exploring_success("door", "none", 0) == 0.75
+    assert coop.exploring_success("door", "none", 0, upto=25) == 0.5
+    (tmp_path / "door" / "logs" / "none_s1.csv").write_text("update,success\n25,nan\n")
+    assert np.isnan(coop.exploring_success("door", "none", 1))

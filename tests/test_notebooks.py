@@ -179,10 +179,13 @@ def test_04_prints_the_benchmark_references(outputs):
     # pocket (results/coop/pocket/): blocking costs both under plain rewards, yet Eq. 5 helps
     assert ("| stay | wait | -0.075 | -0.075 | -0.075 | -0.0750 / -0.0750 | -0.0750 / -0.0750 | "
             "-0.0750 / -0.0750 |") in text                # bay's stand was +0.000
+    assert ("| up | push left | -0.075 | -0.070 | -0.070 | -0.0750 / -0.0750 | -0.0742 / -0.0742 | "
+            "-0.0725 / -0.0725 |") in text                # pocket's table: only it has this row
     assert "| max0.5 | 10 | +57.0 | [+25.5, +88.4] | 0.008 |" in text
     assert "| max0.1675 | 10 | +29.3 | [+0.6, +58.1] | 0.047 |" in text       # the paper's alpha
     assert "| average0.5 | 10 | +11.2 | [-21.6, +44.0] | 0.500 |" in text
     # door (results/coop/door/): plain rewards already learn it; the term changes nothing
+    assert "| left | push left | -0.075 | -0.070 | -0.070 |" in text      # door's table
     assert ("| left | wait | -0.075 | -0.075 | -0.070 | -0.0750 / -0.0750 | -0.0750 / -0.0742 | "
             "-0.0750 / -0.0725 |") in text
     assert "| max0.5 | 10 | -0.5 | [-3.4, +2.4] | 0.758 |" in text
