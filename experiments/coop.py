@@ -123,11 +123,11 @@ def load_references(split: str = "test") -> dict:
 
 
 def run(arm: str, seed: int):
-    out = train_run(RECIPE + MIXTURE + ARMS[arm] + ["--seed", str(seed)],
+    flags = RECIPE + MIXTURE + ARMS[arm]
+    out = train_run(flags + ["--seed", str(seed)],
                     ROOT / "runs" / "coop" / f"{arm}_s{seed}", RESULTS / "logs" / f"{arm}_s{seed}.csv")
     net, _ = model.load_policy(out / "policy.pt")
-    result = dict(arm=arm, seed=seed, flags=RECIPE + MIXTURE + ARMS[arm],
-                  test=play(net, split="test"))
+    result = dict(arm=arm, seed=seed, flags=flags, test=play(net, split="test"))
     (RESULTS / "policies").mkdir(parents=True, exist_ok=True)
     model.write_text_atomic(RESULTS / f"{arm}_s{seed}.json", json.dumps(result))
     model.copy_atomic(out / "policy.pt", RESULTS / "policies" / f"{arm}_s{seed}.pt")
@@ -141,12 +141,10 @@ def alone(name: str) -> list:
 
 
 BAY = alone("bay")
-STUDIES = {"bay": ("none", "max0.5", "max0.1675", "average0.5"),
-           "pocket": ("none", "max0.5", "max0.1675", "average0.5"),
-           "door": ("none", "max0.5", "max0.1675", "average0.5")}
-"""the one-map studies and their arms, in the order they run; the first two are the primary
-pair: bay's stated after one pilot seed (100) and before seeds 0-9 (§8.5), pocket's and
-door's carried over from bay before any run on their map (§8.6, §8.7)"""
+STUDIES = {name: ("none", "max0.5", "max0.1675", "average0.5") for name in ("bay", "pocket", "door")}
+"""the one-map studies and their arms (the same for each), in the order they run; the first
+two are the primary pair: bay's stated after one pilot seed (100) and before seeds 0-9
+(§8.5), pocket's and door's carried over from bay before any run on their map (§8.6, §8.7)"""
 BAY_ARMS = STUDIES["bay"]
 STUDY_PRIMARY = ("max0.5", "none")
 """every one-map study's primary comparison: max0.5 - none"""
@@ -155,12 +153,11 @@ STUDY_PRIMARY = ("max0.5", "none")
 def run_study(name: str, arm: str, seed: int):
     """One seed of one arm on map `name` alone: its test split instance by instance, its
     validation log and policy under results/coop/NAME/."""
-    out = train_run(RECIPE + ARMS[arm] + alone(name) + ["--seed", str(seed)],
-                    ROOT / "runs" / f"coop_{name}" / f"{arm}_s{seed}",
+    flags = RECIPE + ARMS[arm] + alone(name)
+    out = train_run(flags + ["--seed", str(seed)], ROOT / "runs" / f"coop_{name}" / f"{arm}_s{seed}",
                     RESULTS / name / "logs" / f"{arm}_s{seed}.csv")
     net, _ = model.load_policy(out / "policy.pt")
-    result = dict(arm=arm, seed=seed, flags=RECIPE + ARMS[arm] + alone(name),
-                  test=play(net, split="test", names=(name,)))
+    result = dict(arm=arm, seed=seed, flags=flags, test=play(net, split="test", names=(name,)))
     (RESULTS / name / "policies").mkdir(parents=True, exist_ok=True)
     model.write_text_atomic(RESULTS / name / f"{arm}_s{seed}.json", json.dumps(result))
     model.copy_atomic(out / "policy.pt", RESULTS / name / "policies" / f"{arm}_s{seed}.pt")
