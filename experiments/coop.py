@@ -69,6 +69,8 @@ ARMS = {
 }
 PRIMARY = ("max0.1675", "none")
 """the comparison stated before the runs (§8.2): the paper's term and alpha against plain DHC"""
+READ_AT = 10
+"""the table is read once this many seeds of the primary pair are in (§8.3)"""
 THRESHOLD = 0.8
 """updates to this mean validation success over the maps"""
 
@@ -392,9 +394,9 @@ def table():
                     p = stats.paired_seeds([base[s][key] for s in common],
                                            [numbers[s][key] for s in common])
                     paired.append(dict(arm=arm, against="none", measure=key, **p))
-    model.write_csv_atomic(ROOT / "results" / "coop.csv", rows[0], rows)
+    model.write_csv_atomic(RESULTS.parent / "coop.csv", rows[0], rows)
     if paired:
-        model.write_csv_atomic(ROOT / "results" / "coop_paired.csv", paired[0], paired)
+        model.write_csv_atomic(RESULTS.parent / "coop_paired.csv", paired[0], paired)
     names = coop_maps.NAMES
     print("success on the test split, mean over seeds ± 95 % t interval (seeds)\n")
     print("| arm | seeds | " + " | ".join(names) + " | mean |")
@@ -430,7 +432,11 @@ def table():
               + f" | {len(reached)}/{len(arm_rows)} seeds, median "
                 f"{np.median(reached) if reached else '-'} |")
     if paired:
-        print("\npaired over seeds, arm - none (95 % t interval, exact sign-flip p)\n")
+        shaped, base = PRIMARY
+        primary = len(set(done.get(shaped, {})) & set(done.get(base, {})))
+        print("\npaired over seeds, arm - none (95 % t interval, exact sign-flip p); "
+              f"§8.3 reads it once {READ_AT} seeds of {shaped} and {base} are in "
+              f"({primary} so far)\n")
         print("| arm | measure | seeds | difference | 95 % interval | p |")
         print("|---|---|---|---|---|---|")
         for p in paired:

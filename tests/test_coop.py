@@ -1,5 +1,7 @@
 """The cooperation benchmark (experiments/coop_maps.py): shipped instance files match
 their seeds, the two-agent optimum and who must give way on cases worked by hand."""
+import csv
+
 import numpy as np
 import pytest
 
@@ -302,3 +304,35 @@ def test_exploring_success_reads_the_early_rows_only(tmp_path, monkeypatch):
     assert coop.exploring_success("door", "none", 0, upto=25) == 0.5
     (tmp_path / "door" / "logs" / "none_s1.csv").write_text("update,success\n25,nan\n")
     assert np.isnan(coop.exploring_success("door", "none", 1))
+
+
+def test_the_mixture_table_pairs_seeds_and_says_when_it_is_read(tmp_path, monkeypatch, capsys):
+    """coop.table on the stored seed 0 of none and max0.1675, each copied as a second seed
+    with one test episode of max0.1675 flipped to solved: per-seed rows in coop.csv, the
+    paired difference in coop_paired.csv, and the note that §8.3 reads it at ten seeds."""
+    import json
+    import shutil
+    monkeypatch.setattr(coop, "RESULTS", tmp_path / "coop")
+    (tmp_path / "coop" / "logs").mkdir(parents=True)
+    shutil.copy(coop.ROOT / "results" / "coop" / "references_test.json", tmp_path / "coop")
+    for arm in ("none", "max0.1675"):
+        result = json.loads((coop.ROOT / "results" / "coop" / f"{arm}_s0.json").read_text())
+        for seed in (0, 1):
+            if arm == "max0.1675" and seed == 1:
+                at = result["test"]["bay"]["solved"].index(0)
+                result["test"]["bay"]["solved"][at] = 1
+            (tmp_path / "coop" / f"{arm}_s{seed}.json").write_text(json.dumps(result))
+            shutil.copy(coop.ROOT / "results" / "coop" / "logs" / f"{arm}_s0.csv",
+                        tmp_path / "coop" / "logs" / f"{arm}_s{seed}.csv")
+    coop.table()
+    out = capsys.readouterr().out
+    assert "reads it once 10 seeds of max0.1675 and none are in (2 so far)" in out
+    rows = list(csv.DictReader(open(tmp_path / "coop.csv")))
+    assert [(r["arm"], r["seed"]) for r in rows] == [("none", "0"), ("none", "1"),
+                                                     ("max0.1675", "0"), ("max0.1675", "1")]
+    paired = {r["measure"]: r for r in csv.DictReader(open(tmp_path / "coop_paired.csv"))}
+    n = len(result["test"]["bay"]["solved"])
+    gap = float(rows[2]["mean_success"]) - float(rows[0]["mean_success"])
+    assert float(paired["mean_success"]["mean_diff"]) == pytest.approx(gap + 1 / n / 14)
+    assert float(paired["bay_success"]["mean_diff"]) == pytest.approx(1 / n / 2)
+    assert float(paired["mean_success"]["p"]) == 0.5                # 2 seeds: 1 of 4 patterns, twice
