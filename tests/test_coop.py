@@ -109,11 +109,14 @@ def test_stalls_of_the_stored_first_rung_policy(capsys):
 
 
 def test_compare_pairs_the_stored_first_rung_seeds(capsys):
-    """docs/experiments.md §8.1's gamma table: the stored logs give its numbers."""
+    """docs/experiments.md §8.1's two discount tables: the stored logs give their numbers."""
     from experiments import small_iql
     r = small_iql.compare("act16-lr-long", "act16-lr-gamma95-long")
     assert r["seeds"] == 6
     assert "+9.2 points over 6 seeds, 95 % interval +3.8 to +14.6" in capsys.readouterr().out
+    r = small_iql.compare("act16-lr-gamma95-long", "act16-lr-gamma90-long")
+    assert r["seeds"] == 6 and r["ci_low"] < 0 < r["ci_high"]
+    assert "-1.2 points over 6 seeds, 95 % interval -7.4 to +5.0" in capsys.readouterr().out
     with pytest.raises(ValueError, match="share 1 seeds"):
         small_iql.compare("act16-lr-long", "act16-lr-nstep8")
 
