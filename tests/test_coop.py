@@ -330,12 +330,13 @@ def test_the_mixture_table_pairs_seeds_and_says_when_it_is_read(tmp_path, monkey
     coop.table()
     out = capsys.readouterr().out
     assert "reads it once 10 seeds of max0.1675 and none are in (2 so far)" in out
-    rows = list(csv.DictReader(open(tmp_path / "coop.csv")))
+    rows = list(csv.DictReader((tmp_path / "coop.csv").read_text().splitlines()))
     assert [(r["arm"], r["seed"]) for r in rows] == [("none", "0"), ("none", "1"),
                                                      ("max0.1675", "0"), ("max0.1675", "1")]
-    paired = {r["measure"]: r for r in csv.DictReader(open(tmp_path / "coop_paired.csv"))}
+    paired = {r["measure"]: r for r in
+              csv.DictReader((tmp_path / "coop_paired.csv").read_text().splitlines())}
     n = len(result["test"]["bay"]["solved"])
     gap = float(rows[2]["mean_success"]) - float(rows[0]["mean_success"])
     assert float(paired["mean_success"]["mean_diff"]) == pytest.approx(gap + 1 / n / 14)
-    assert float(paired["bay_success"]["mean_diff"]) == pytest.approx(1 / n / 2)
+    assert float(paired["bay_success"]["mean_diff"]) == pytest.approx(1 / n / 2)  # seed 0: 0 - 0
     assert float(paired["mean_success"]["p"]) == 0.5                # 2 seeds: 1 of 4 patterns, twice
