@@ -377,22 +377,21 @@ def table():
     if not done:
         sys.exit("no finished seed yet: python -m experiments.coop run none --seeds 0")
     refs = load_references()
+    numbers = {arm: {s: per_seed(results[s], refs) for s in sorted(results)}
+               for arm, results in done.items()}
     rows, paired = [], []
-    for arm, results in done.items():
-        seeds = sorted(results)
-        numbers = {s: per_seed(results[s], refs) for s in seeds}
-        reach = {s: updates_to(arm, s) for s in seeds}
-        for s in seeds:
-            rows.append(dict(arm=arm, seed=s, **numbers[s], updates_to=reach[s][0] or "",
-                             minutes_to=round(reach[s][1], 2) if reach[s][1] else ""))
-        if arm != "none" and "none" in done:
-            common = sorted(set(seeds) & set(done["none"]))
+    for arm, by_seed in numbers.items():
+        for s, row in by_seed.items():
+            reach = updates_to(arm, s)
+            rows.append(dict(arm=arm, seed=s, **row, updates_to=reach[0] or "",
+                             minutes_to=round(reach[1], 2) if reach[1] else ""))
+        if arm != "none" and "none" in numbers:
+            common = sorted(set(by_seed) & set(numbers["none"]))
             if len(common) >= 2:
-                base = {s: per_seed(done["none"][s], refs) for s in common}
                 for key in ["mean_success", "mean_steps"] + [f"{n}_success"
                                                              for n in coop_maps.NAMES]:
-                    p = stats.paired_seeds([base[s][key] for s in common],
-                                           [numbers[s][key] for s in common])
+                    p = stats.paired_seeds([numbers["none"][s][key] for s in common],
+                                           [by_seed[s][key] for s in common])
                     paired.append(dict(arm=arm, against="none", measure=key, **p))
     model.write_csv_atomic(RESULTS.parent / "coop.csv", rows[0], rows)
     if paired:
@@ -432,10 +431,10 @@ def table():
               + f" | {len(reached)}/{len(arm_rows)} seeds, median "
                 f"{np.median(reached) if reached else '-'} |")
     if paired:
-        shaped, base = PRIMARY
-        primary = len(set(done.get(shaped, {})) & set(done.get(base, {})))
+        shaped, against = PRIMARY
+        primary = len(set(done.get(shaped, {})) & set(done.get(against, {})))
         print("\npaired over seeds, arm - none (95 % t interval, exact sign-flip p); "
-              f"§8.3 reads it once {READ_AT} seeds of {shaped} and {base} are in "
+              f"§8.3 reads it once {READ_AT} seeds of {shaped} and {against} are in "
               f"({primary} so far)\n")
         print("| arm | measure | seeds | difference | 95 % interval | p |")
         print("|---|---|---|---|---|---|")
