@@ -352,6 +352,11 @@ def updates_to(arm: str, seed: int, threshold: float = THRESHOLD, logs=None):
     return int(log["update"][hit[0]]), float(log["wall_s"][hit[0]] / 60)
 
 
+def run_minutes(arm: str, seed: int) -> float:
+    """The wall-clock minutes of one comparison run, from its validation log's last row."""
+    return float(evaluate.read_log(RESULTS / "logs" / f"{arm}_s{seed}.csv")["wall_s"][-1] / 60)
+
+
 def exploring_success(name: str, arm: str, seed: int, upto: int = 200) -> float:
     """The exploring actors' success early in one study run: the mean of its log's `success`
     column (episodes solved among those ended in each 25-update row) up to update `upto`,
@@ -384,7 +389,8 @@ def table():
         for s, row in by_seed.items():
             reach = updates_to(arm, s)
             rows.append(dict(arm=arm, seed=s, **row, updates_to=reach[0] or "",
-                             minutes_to=round(reach[1], 2) if reach[1] else ""))
+                             minutes_to=round(reach[1], 2) if reach[1] else "",
+                             minutes=round(run_minutes(arm, s), 3)))
         if arm != "none" and "none" in numbers:
             common = sorted(set(by_seed) & set(numbers["none"]))
             if len(common) >= 2:
@@ -442,6 +448,17 @@ def table():
             if p["measure"] in ("mean_success", "mean_steps"):
                 print(f"| {p['arm']} | {p['measure']} | {p['seeds']} | {p['mean_diff']:+.3f} | "
                       f"[{p['ci_low']:+.3f}, {p['ci_high']:+.3f}] | {p['p']:.3f} |")
+    print("\nper seed: the seven-map mean success on the test split (bay / pocket), %, and the "
+          "runs' minutes\n")
+    print("| seed | " + " | ".join(f"`{arm}`" for arm in ARMS) + " | minutes a run |")
+    print("|---|" + "---|" * (len(ARMS) + 1))
+    at = {(r["arm"], r["seed"]): r for r in rows}
+    for seed in sorted({r["seed"] for r in rows}):
+        runs = [at.get((arm, seed)) for arm in ARMS]
+        cells = [f"{100 * r['mean_success']:.1f} ({100 * r['bay_success']:.1f} / "
+                 f"{100 * r['pocket_success']:.1f})" if r else "–" for r in runs]
+        minutes = [r["minutes"] for r in runs if r]
+        print(f"| {seed} | " + " | ".join(cells) + f" | {min(minutes):.1f}–{max(minutes):.1f} |")
 
 
 def main(argv: list):

@@ -330,9 +330,13 @@ def test_the_mixture_table_pairs_seeds_and_says_when_it_is_read(tmp_path, monkey
     coop.table()
     out = capsys.readouterr().out
     assert "reads it once 10 seeds of max0.1675 and none are in (2 so far)" in out
+    per_seed = out[out.index("| seed | `none` | `average0.1675`"):].splitlines()
+    assert per_seed[2].startswith("| 0 | 22.4 (0.0 / 0.0) | – | – | 25.5 (0.0 / 0.0) | – | ")
+    assert len(per_seed) == 4                                       # seeds 0 and 1, nothing else
     rows = list(csv.DictReader((tmp_path / "coop.csv").read_text().splitlines()))
     assert [(r["arm"], r["seed"]) for r in rows] == [("none", "0"), ("none", "1"),
                                                      ("max0.1675", "0"), ("max0.1675", "1")]
+    assert rows[1]["minutes"] == rows[0]["minutes"] != ""          # seed 1's log is seed 0's
     paired = {r["measure"]: r for r in
               csv.DictReader((tmp_path / "coop_paired.csv").read_text().splitlines())}
     n = len(result["test"]["bay"]["solved"])
