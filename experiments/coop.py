@@ -304,9 +304,14 @@ def pilot(arm: str, seed: int, name: str = "pilot", flags=()):
 
 
 def fresh(arm: str, seed: int, instances_seed: int = 4):
-    """The policy of (arm, seed) on instances of the same maps that no run has seen."""
+    """The policy of (arm, seed) on instances of the same maps that no run has seen (drawn
+    from `instances_seed`, no split's seed), with how many of them per map coincide with a
+    training instance (a short corridor has few distinct starts and goals)."""
     net, _ = model.load_policy(RESULTS / "policies" / f"{arm}_s{seed}.pt")
-    result = dict(arm=arm, seed=seed, instances_seed=instances_seed,
+    count = coop_maps.SPLITS["test"][1]
+    in_train_by_map = {name: in_train(name, *coop_maps.instances(name, count, instances_seed)[1:])
+                       for name in coop_maps.NAMES}
+    result = dict(arm=arm, seed=seed, instances_seed=instances_seed, in_train=in_train_by_map,
                   fresh=play(net, seed=instances_seed))
     model.write_text_atomic(RESULTS / f"{arm}_s{seed}_fresh.json", json.dumps(result))
 
@@ -375,6 +380,56 @@ def interval(values, scale: float = 1.0, unit: str | None = None) -> str:
         return f"{values.mean():{spec}}{unit}" if len(values) else "-"
     half = stats.t_975(len(values) - 1) * values.std(ddof=1) / np.sqrt(len(values))
     return f"{values.mean():{spec}} ± {half:{spec}}{unit}"
+
+
+def verdict(ci_low: float, ci_high: float) -> str:
+    """§8.3's rule, stated before the runs, on the primary comparison's 95 % interval."""
+    if ci_low > 0:
+        return "CoRS helps"
+    if ci_high < 0:
+        return "CoRS hurts"
+    return "no difference this design can detect"
+
+
+def read_primary(numbers: dict) -> str:
+    """The primary comparison (PRIMARY, the seven-map mean success on the test split, paired
+    by seed) in one line: read under §8.3's rule once READ_AT seeds are in, not before."""
+    shaped, against = PRIMARY
+    common = sorted(set(numbers[shaped]) & set(numbers[against]))
+    if len(common) < READ_AT:
+        return (f"primary comparison ({shaped} - {against}): {len(common)} of the {READ_AT} "
+                "seeds it is read at are in; not read yet")
+    p = stats.paired_seeds([numbers[against][s]["mean_success"] for s in common],
+                           [numbers[shaped][s]["mean_success"] for s in common])
+    half = (p["ci_high"] - p["ci_low"]) / 2
+    return (f"primary comparison ({shaped} - {against}, seeds {common[0]}-{common[-1]}, "
+            f"{len(common)} paired): {100 * p['mean_diff']:+.1f} points, 95 % interval "
+            f"[{100 * p['ci_low']:+.1f}, {100 * p['ci_high']:+.1f}], sign-flip p = {p['p']:.3f}, "
+            f"half-width {100 * half:.1f} points: **{verdict(p['ci_low'], p['ci_high'])}** "
+            "(§8.3's rule)")
+
+
+def fresh_table(numbers: dict) -> list:
+    """Each `fresh` result beside its seed's test split: the seven-map mean success on
+    both, their difference and its 95 % binomial half-width over the episodes of each
+    (§8.3: they must agree within it), and the fresh instances also in the train split."""
+    rows = []
+    for path in sorted(RESULTS.glob("*_fresh.json")):
+        f = json.loads(path.read_text())
+        test = numbers.get(f["arm"], {}).get(f["seed"])
+        if test is None:
+            continue
+        solved = np.concatenate([f["fresh"][n]["solved"] for n in coop_maps.NAMES])
+        episodes = len(solved)
+        p1, p2 = test["mean_success"], float(np.mean([np.mean(f["fresh"][n]["solved"])
+                                                      for n in coop_maps.NAMES]))
+        half = 1.96 * np.sqrt(p1 * (1 - p1) / episodes + p2 * (1 - p2) / episodes)
+        rows.append(dict(arm=f["arm"], seed=f["seed"], instances_seed=f["instances_seed"],
+                         test=p1, fresh=p2, difference=p2 - p1, half=float(half),
+                         agree=bool(abs(p2 - p1) <= half), episodes=episodes,
+                         in_train=sum(f.get("in_train", {}).values()) if "in_train" in f
+                         else "?"))
+    return rows
 
 
 def table():
@@ -448,6 +503,19 @@ def table():
             if p["measure"] in ("mean_success", "mean_steps"):
                 print(f"| {p['arm']} | {p['measure']} | {p['seeds']} | {p['mean_diff']:+.3f} | "
                       f"[{p['ci_low']:+.3f}, {p['ci_high']:+.3f}] | {p['p']:.3f} |")
+    if PRIMARY[0] in numbers and PRIMARY[1] in numbers:
+        print("\n" + read_primary(numbers))
+    fresh_rows = fresh_table(numbers)
+    if fresh_rows:
+        print("\nthe same policies on fresh instances of the seven maps (`fresh`), against the "
+              "test split: the seven-map mean success\n")
+        print("| arm | seed | test | fresh (instances seed) | difference ± 95 % (binomial) | "
+              "agree | fresh instances also in train |")
+        print("|---|---|---|---|---|---|---|")
+        for f in fresh_rows:
+            print(f"| {f['arm']} | {f['seed']} | {100 * f['test']:.1f} % | {100 * f['fresh']:.1f} % "
+                  f"({f['instances_seed']}) | {100 * f['difference']:+.1f} ± {100 * f['half']:.1f} | "
+                  f"{'yes' if f['agree'] else 'no'} | {f['in_train']} of {f['episodes']} |")
     print("\nper seed: the seven-map mean success on the test split (bay / pocket), %, and the "
           "runs' minutes\n")
     print("| seed | " + " | ".join(f"`{arm}`" for arm in ARMS) + " | minutes a run |")

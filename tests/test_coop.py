@@ -344,3 +344,66 @@ def test_the_mixture_table_pairs_seeds_and_says_when_it_is_read(tmp_path, monkey
     assert float(paired["mean_success"]["mean_diff"]) == pytest.approx(gap + 1 / n / 14)
     assert float(paired["bay_success"]["mean_diff"]) == pytest.approx(1 / n / 2)  # seed 0: 0 - 0
     assert float(paired["mean_success"]["p"]) == 0.5                # 2 seeds: 1 of 4 patterns, twice
+
+
+def test_the_rule_reads_the_primary_interval_as_stated():
+    assert coop.verdict(0.001, 0.05) == "CoRS helps"
+    assert coop.verdict(-0.05, -0.001) == "CoRS hurts"
+    assert coop.verdict(-0.01, 0.05) == "no difference this design can detect"
+    assert coop.verdict(0.0, 0.05) == "no difference this design can detect"   # must lie above 0
+
+
+def test_the_mixture_table_reads_the_primary_pair_at_ten_and_checks_fresh_runs(
+        tmp_path, monkeypatch, capsys):
+    """Ten copies of stored seed 0 of none and max0.1675 (max0.1675's seed k with k more bay
+    episodes solved): the primary line is read under the rule, with the difference by hand;
+    a fresh result equal to its test split agrees, one 20 points lower does not."""
+    import json
+    import shutil
+    monkeypatch.setattr(coop, "RESULTS", tmp_path / "coop")
+    (tmp_path / "coop" / "logs").mkdir(parents=True)
+    shutil.copy(coop.ROOT / "results" / "coop" / "references_test.json", tmp_path / "coop")
+    stored = {arm: json.loads((coop.ROOT / "results" / "coop" / f"{arm}_s0.json").read_text())
+              for arm in ("none", "max0.1675")}
+    for seed in range(9):
+        for arm, result in stored.items():
+            result = json.loads(json.dumps(result))
+            if arm == "max0.1675":
+                solved = result["test"]["bay"]["solved"]
+                for at in [i for i, ok in enumerate(solved) if not ok][:seed]:
+                    solved[at] = 1
+            (tmp_path / "coop" / f"{arm}_s{seed}.json").write_text(json.dumps(result))
+            shutil.copy(coop.ROOT / "results" / "coop" / "logs" / f"{arm}_s0.csv",
+                        tmp_path / "coop" / "logs" / f"{arm}_s{seed}.csv")
+    none = stored["none"]
+    (tmp_path / "coop" / "none_s0_fresh.json").write_text(json.dumps(dict(
+        arm="none", seed=0, instances_seed=4, in_train={n: 1 for n in none["test"]},
+        fresh=none["test"])))
+    lower = json.loads(json.dumps(none["test"]))
+    for r in lower.values():                      # every map 20 points lower (or at 0)
+        r["solved"] = [0] * 40 + r["solved"][40:]
+    (tmp_path / "coop" / "none_s1_fresh.json").write_text(json.dumps(dict(
+        arm="none", seed=1, instances_seed=4, in_train={n: 0 for n in none["test"]},
+        fresh=lower)))
+    coop.table()
+    out = capsys.readouterr().out
+    assert "9 of the 10 seeds it is read at are in; not read yet" in out
+    assert "| none | 0 | 22.4 % | 22.4 % (4) | +0.0 ± 3.1 | yes | 7 of 1400 |" in out
+    drop = 100 * (np.mean([np.mean(r["solved"]) for r in lower.values()])
+                  - np.mean([np.mean(r["solved"]) for r in none["test"].values()]))
+    assert f"| none | 1 | 22.4 % | {100 * 0.224 + drop:.1f} % (4) | {drop:+.1f} ± " in out
+    assert "| no | 0 of 1400 |" in out
+    for arm, result in stored.items():            # the tenth seed: read
+        (tmp_path / "coop" / f"{arm}_s9.json").write_text(json.dumps(result))
+        shutil.copy(coop.ROOT / "results" / "coop" / "logs" / f"{arm}_s0.csv",
+                    tmp_path / "coop" / "logs" / f"{arm}_s9.csv")
+    coop.table()
+    out = capsys.readouterr().out
+    n = len(none["test"]["bay"]["solved"])
+    base = np.mean([np.mean(r["solved"]) for r in stored["max0.1675"]["test"].values()]) \
+        - np.mean([np.mean(r["solved"]) for r in none["test"].values()])
+    line = next(x for x in out.splitlines() if x.startswith("primary comparison"))
+    # seed k < 9 solves k more of bay's n episodes (k / n / 7 on the seven-map mean), seed 9 none
+    assert line.startswith(f"primary comparison (max0.1675 - none, seeds 0-9, 10 paired): "
+                           f"{100 * (base + sum(range(9)) / 10 / n / 7):+.1f} points")
+    assert line.endswith("**CoRS helps** (§8.3's rule)")   # every difference >= the stored one > 0
