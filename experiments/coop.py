@@ -169,12 +169,12 @@ def run_bay(arm: str, seed: int):
     run_study("bay", arm, seed)
 
 
-def in_train(name: str, starts, goals) -> int:
-    """How many of these instances (the map's fixed grid) are also in its train split."""
-    key = lambda s, g: (np.asarray(s, np.int64).tobytes(), np.asarray(g, np.int64).tobytes())  # noqa: E731
-    _, train_starts, train_goals = env.load_instances(coop_maps.split_path("train", name))
-    seen = {key(s, g) for s, g in zip(train_starts, train_goals)}
-    return int(sum(key(s, g) in seen for s, g in zip(starts, goals)))
+def in_train(name: str, maps, starts, goals) -> int:
+    """How many of these instances (grid, starts and goals) are also in map `name`'s train
+    split (the random maps draw a grid per instance, the hand-made ones keep theirs)."""
+    key = lambda m, s, g: tuple(np.asarray(x, np.int64).tobytes() for x in (m, s, g))  # noqa: E731
+    seen = {key(*i) for i in zip(*env.load_instances(coop_maps.split_path("train", name)))}
+    return int(sum(key(*i) in seen for i in zip(maps, starts, goals)))
 
 
 def study_fresh(name: str, arm: str, seed: int, instances_seed: int = 4):
@@ -184,7 +184,7 @@ def study_fresh(name: str, arm: str, seed: int, instances_seed: int = 4):
     net, _ = model.load_policy(RESULTS / name / "policies" / f"{arm}_s{seed}.pt")
     maps, starts, goals = coop_maps.instances(name, coop_maps.SPLITS["test"][1], instances_seed)
     result = dict(arm=arm, seed=seed, instances_seed=instances_seed,
-                  in_train=in_train(name, starts, goals),
+                  in_train=in_train(name, maps, starts, goals),
                   fresh=play(net, seed=instances_seed, names=(name,)))
     model.write_text_atomic(RESULTS / name / f"{arm}_s{seed}_fresh.json", json.dumps(result))
 
@@ -236,9 +236,9 @@ def study_table(name: str) -> dict:
         sys.exit(f"no {name} seed has finished: python -m experiments.coop {name} none max0.5 "
                  "--seeds 0")
     model.write_csv_atomic(RESULTS.parent / f"coop_{name}.csv", rows[0], rows)
-    _, starts, goals = env.load_instances(coop_maps.split_path("test", name))
+    maps, starts, goals = env.load_instances(coop_maps.split_path("test", name))
     counts = {k: sum(w == k for w in should) for k in (0, 1, None)}
-    print(f"{name}, test split ({len(starts)} instances, {in_train(name, starts, goals)} of them "
+    print(f"{name}, test split ({len(starts)} instances, {in_train(name, maps, starts, goals)} of them "
           "also in the train split): greedy success per seed; the agent that should give way is "
           f"agent 0 on {counts[0]}, agent 1 on {counts[1]}, either on {counts[None]}\n")
     print(f"| arm | seeds | success per seed | mean ± 95 % t | steps | the right agent gives way | "
@@ -309,7 +309,7 @@ def fresh(arm: str, seed: int, instances_seed: int = 4):
     training instance (a short corridor has few distinct starts and goals)."""
     net, _ = model.load_policy(RESULTS / "policies" / f"{arm}_s{seed}.pt")
     count = coop_maps.SPLITS["test"][1]
-    in_train_by_map = {name: in_train(name, *coop_maps.instances(name, count, instances_seed)[1:])
+    in_train_by_map = {name: in_train(name, *coop_maps.instances(name, count, instances_seed))
                        for name in coop_maps.NAMES}
     result = dict(arm=arm, seed=seed, instances_seed=instances_seed, in_train=in_train_by_map,
                   fresh=play(net, seed=instances_seed))
@@ -395,40 +395,44 @@ def read_primary(numbers: dict) -> str:
     """The primary comparison (PRIMARY, the seven-map mean success on the test split, paired
     by seed) in one line: read under §8.3's rule once READ_AT seeds are in, not before."""
     shaped, against = PRIMARY
-    common = sorted(set(numbers[shaped]) & set(numbers[against]))
+    common = sorted(set(numbers.get(shaped, {})) & set(numbers.get(against, {})))
     if len(common) < READ_AT:
         return (f"primary comparison ({shaped} - {against}): {len(common)} of the {READ_AT} "
-                "seeds it is read at are in; not read yet")
+                "paired seeds it is read at are in; not read yet")
     p = stats.paired_seeds([numbers[against][s]["mean_success"] for s in common],
                            [numbers[shaped][s]["mean_success"] for s in common])
     half = (p["ci_high"] - p["ci_low"]) / 2
-    return (f"primary comparison ({shaped} - {against}, seeds {common[0]}-{common[-1]}, "
-            f"{len(common)} paired): {100 * p['mean_diff']:+.1f} points, 95 % interval "
+    return (f"primary comparison ({shaped} - {against}, seeds {','.join(map(str, common))}): "
+            f"{100 * p['mean_diff']:+.1f} points, 95 % interval "
             f"[{100 * p['ci_low']:+.1f}, {100 * p['ci_high']:+.1f}], sign-flip p = {p['p']:.3f}, "
             f"half-width {100 * half:.1f} points: **{verdict(p['ci_low'], p['ci_high'])}** "
             "(§8.3's rule)")
 
 
-def fresh_table(numbers: dict) -> list:
+def fresh_table(done: dict) -> list:
     """Each `fresh` result beside its seed's test split: the seven-map mean success on
-    both, their difference and its 95 % binomial half-width over the episodes of each
-    (§8.3: they must agree within it), and the fresh instances also in the train split."""
+    both, their difference and its 95 % half-width from the two samples' binomial errors,
+    map by map (the mean over maps is a stratified mean; §8.3: they must agree within it),
+    and how many fresh instances are also in the train split."""
     rows = []
     for path in sorted(RESULTS.glob("*_fresh.json")):
         f = json.loads(path.read_text())
-        test = numbers.get(f["arm"], {}).get(f["seed"])
+        test = done.get(f["arm"], {}).get(f["seed"])
         if test is None:
             continue
-        solved = np.concatenate([f["fresh"][n]["solved"] for n in coop_maps.NAMES])
-        episodes = len(solved)
-        p1, p2 = test["mean_success"], float(np.mean([np.mean(f["fresh"][n]["solved"])
-                                                      for n in coop_maps.NAMES]))
-        half = 1.96 * np.sqrt(p1 * (1 - p1) / episodes + p2 * (1 - p2) / episodes)
+        p1, p2, var = [], [], 0.0
+        for name in coop_maps.NAMES:
+            a, b = (np.asarray(r[name]["solved"], float) for r in (test["test"], f["fresh"]))
+            p1.append(a.mean())
+            p2.append(b.mean())
+            var += a.mean() * (1 - a.mean()) / len(a) + b.mean() * (1 - b.mean()) / len(b)
+        half = 1.96 * np.sqrt(var) / len(coop_maps.NAMES)
+        diff = float(np.mean(p2) - np.mean(p1))
         rows.append(dict(arm=f["arm"], seed=f["seed"], instances_seed=f["instances_seed"],
-                         test=p1, fresh=p2, difference=p2 - p1, half=float(half),
-                         agree=bool(abs(p2 - p1) <= half), episodes=episodes,
-                         in_train=sum(f.get("in_train", {}).values()) if "in_train" in f
-                         else "?"))
+                         test=float(np.mean(p1)), fresh=float(np.mean(p2)), difference=diff,
+                         half=float(half), agree=bool(abs(diff) <= half),
+                         episodes=sum(len(f["fresh"][n]["solved"]) for n in coop_maps.NAMES),
+                         in_train=sum(f["in_train"].values()) if "in_train" in f else "?"))
     return rows
 
 
@@ -503,14 +507,13 @@ def table():
             if p["measure"] in ("mean_success", "mean_steps"):
                 print(f"| {p['arm']} | {p['measure']} | {p['seeds']} | {p['mean_diff']:+.3f} | "
                       f"[{p['ci_low']:+.3f}, {p['ci_high']:+.3f}] | {p['p']:.3f} |")
-    if PRIMARY[0] in numbers and PRIMARY[1] in numbers:
-        print("\n" + read_primary(numbers))
-    fresh_rows = fresh_table(numbers)
+    print("\n" + read_primary(numbers))
+    fresh_rows = fresh_table(done)
     if fresh_rows:
         print("\nthe same policies on fresh instances of the seven maps (`fresh`), against the "
               "test split: the seven-map mean success\n")
-        print("| arm | seed | test | fresh (instances seed) | difference ± 95 % (binomial) | "
-              "agree | fresh instances also in train |")
+        print("| arm | seed | test | fresh (instances seed) | difference ± 95 % (binomial, "
+              "map by map) | agree | fresh instances also in train |")
         print("|---|---|---|---|---|---|---|")
         for f in fresh_rows:
             print(f"| {f['arm']} | {f['seed']} | {100 * f['test']:.1f} % | {100 * f['fresh']:.1f} % "

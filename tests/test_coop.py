@@ -355,9 +355,10 @@ def test_the_rule_reads_the_primary_interval_as_stated():
 
 def test_the_mixture_table_reads_the_primary_pair_at_ten_and_checks_fresh_runs(
         tmp_path, monkeypatch, capsys):
-    """Ten copies of stored seed 0 of none and max0.1675 (max0.1675's seed k with k more bay
-    episodes solved): the primary line is read under the rule, with the difference by hand;
-    a fresh result equal to its test split agrees, one 20 points lower does not."""
+    """Copies of stored seed 0 of none and max0.1675 (max0.1675's seed k < 9 with k more bay
+    episodes solved): not read with nine paired seeds (a tenth of none alone does not count),
+    read under the rule with ten, the difference by hand; a fresh result equal to its test
+    split agrees within the binomial half-width, one that solves nothing does not."""
     import json
     import shutil
     monkeypatch.setattr(coop, "RESULTS", tmp_path / "coop")
@@ -365,6 +366,12 @@ def test_the_mixture_table_reads_the_primary_pair_at_ten_and_checks_fresh_runs(
     shutil.copy(coop.ROOT / "results" / "coop" / "references_test.json", tmp_path / "coop")
     stored = {arm: json.loads((coop.ROOT / "results" / "coop" / f"{arm}_s0.json").read_text())
               for arm in ("none", "max0.1675")}
+
+    def write(arm, seed, result):
+        (tmp_path / "coop" / f"{arm}_s{seed}.json").write_text(json.dumps(result))
+        shutil.copy(coop.ROOT / "results" / "coop" / "logs" / f"{arm}_s0.csv",
+                    tmp_path / "coop" / "logs" / f"{arm}_s{seed}.csv")
+
     for seed in range(9):
         for arm, result in stored.items():
             result = json.loads(json.dumps(result))
@@ -372,38 +379,38 @@ def test_the_mixture_table_reads_the_primary_pair_at_ten_and_checks_fresh_runs(
                 solved = result["test"]["bay"]["solved"]
                 for at in [i for i, ok in enumerate(solved) if not ok][:seed]:
                     solved[at] = 1
-            (tmp_path / "coop" / f"{arm}_s{seed}.json").write_text(json.dumps(result))
-            shutil.copy(coop.ROOT / "results" / "coop" / "logs" / f"{arm}_s0.csv",
-                        tmp_path / "coop" / "logs" / f"{arm}_s{seed}.csv")
-    none = stored["none"]
+            write(arm, seed, result)
+    write("none", 9, stored["none"])
+    none = stored["none"]["test"]
     (tmp_path / "coop" / "none_s0_fresh.json").write_text(json.dumps(dict(
-        arm="none", seed=0, instances_seed=4, in_train={n: 1 for n in none["test"]},
-        fresh=none["test"])))
-    lower = json.loads(json.dumps(none["test"]))
-    for r in lower.values():                      # every map 20 points lower (or at 0)
-        r["solved"] = [0] * 40 + r["solved"][40:]
+        arm="none", seed=0, instances_seed=4, in_train={n: 1 for n in none}, fresh=none)))
+    nothing = {n: dict(r, solved=[0] * len(r["solved"])) for n, r in none.items()}
     (tmp_path / "coop" / "none_s1_fresh.json").write_text(json.dumps(dict(
-        arm="none", seed=1, instances_seed=4, in_train={n: 0 for n in none["test"]},
-        fresh=lower)))
+        arm="none", seed=1, instances_seed=4, in_train={n: 0 for n in none}, fresh=nothing)))
     coop.table()
     out = capsys.readouterr().out
-    assert "9 of the 10 seeds it is read at are in; not read yet" in out
-    assert "| none | 0 | 22.4 % | 22.4 % (4) | +0.0 ± 3.1 | yes | 7 of 1400 |" in out
-    drop = 100 * (np.mean([np.mean(r["solved"]) for r in lower.values()])
-                  - np.mean([np.mean(r["solved"]) for r in none["test"].values()]))
-    assert f"| none | 1 | 22.4 % | {100 * 0.224 + drop:.1f} % (4) | {drop:+.1f} ± " in out
-    assert "| no | 0 of 1400 |" in out
-    for arm, result in stored.items():            # the tenth seed: read
-        (tmp_path / "coop" / f"{arm}_s9.json").write_text(json.dumps(result))
-        shutil.copy(coop.ROOT / "results" / "coop" / "logs" / f"{arm}_s0.csv",
-                    tmp_path / "coop" / "logs" / f"{arm}_s9.csv")
+    assert "9 of the 10 paired seeds it is read at are in; not read yet" in out
+    rates = np.array([np.mean(r["solved"]) for r in none.values()])
+    half = 1.96 * np.sqrt(2 * (rates * (1 - rates) / 200).sum()) / 7    # stratified, two samples
+    assert f"| none | 0 | 22.4 % | 22.4 % (4) | +0.0 ± {100 * half:.1f} | yes | 7 of 1400 |" in out
+    half = 1.96 * np.sqrt((rates * (1 - rates) / 200).sum()) / 7       # the fresh sample: p = 0
+    assert (f"| none | 1 | 22.4 % | 0.0 % (4) | {-100 * rates.mean():+.1f} ± {100 * half:.1f} | "
+            "no | 0 of 1400 |") in out
+    write("max0.1675", 9, stored["max0.1675"])                         # the tenth pair: read
     coop.table()
     out = capsys.readouterr().out
-    n = len(none["test"]["bay"]["solved"])
+    n = len(none["bay"]["solved"])
     base = np.mean([np.mean(r["solved"]) for r in stored["max0.1675"]["test"].values()]) \
-        - np.mean([np.mean(r["solved"]) for r in none["test"].values()])
+        - rates.mean()
     line = next(x for x in out.splitlines() if x.startswith("primary comparison"))
     # seed k < 9 solves k more of bay's n episodes (k / n / 7 on the seven-map mean), seed 9 none
-    assert line.startswith(f"primary comparison (max0.1675 - none, seeds 0-9, 10 paired): "
+    assert line.startswith(f"primary comparison (max0.1675 - none, seeds 0,1,2,3,4,5,6,7,8,9): "
                            f"{100 * (base + sum(range(9)) / 10 / n / 7):+.1f} points")
     assert line.endswith("**CoRS helps** (§8.3's rule)")   # every difference >= the stored one > 0
+
+
+def test_in_train_counts_grid_starts_and_goals_together():
+    maps, starts, goals = E.load_instances(coop_maps.split_path("train", "rand8"))
+    assert coop.in_train("rand8", maps[:5], starts[:5], goals[:5]) == 5
+    other = np.roll(maps[:5], 1, axis=0)           # the same agents on another instance's grid
+    assert coop.in_train("rand8", other, starts[:5], goals[:5]) == 0
