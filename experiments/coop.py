@@ -507,6 +507,16 @@ def table():
             if p["measure"] in ("mean_success", "mean_steps"):
                 print(f"| {p['arm']} | {p['measure']} | {p['seeds']} | {p['mean_diff']:+.3f} | "
                       f"[{p['ci_low']:+.3f}, {p['ci_high']:+.3f}] | {p['p']:.3f} |")
+        print("\nper map, paired over seeds: arm - none, success in points, 95 % t interval "
+              "(secondary, uncorrected)\n")
+        print("| arm | seeds | " + " | ".join(names) + " |")
+        print("|---|---|" + "---|" * len(names))
+        by = {(p["arm"], p["measure"]): p for p in paired}
+        for arm in dict.fromkeys(p["arm"] for p in paired):
+            cells = [by[arm, f"{n}_success"] for n in names]
+            print(f"| {arm} | {cells[0]['seeds']} | " + " | ".join(
+                f"{100 * c['mean_diff']:+.1f} [{100 * c['ci_low']:+.1f}, {100 * c['ci_high']:+.1f}]"
+                for c in cells) + " |")
     print("\n" + read_primary(numbers))
     fresh_rows = fresh_table(done)
     if fresh_rows:

@@ -344,6 +344,13 @@ def test_the_mixture_table_pairs_seeds_and_says_when_it_is_read(tmp_path, monkey
     assert float(paired["mean_success"]["mean_diff"]) == pytest.approx(gap + 1 / n / 14)
     assert float(paired["bay_success"]["mean_diff"]) == pytest.approx(1 / n / 2)  # seed 0: 0 - 0
     assert float(paired["mean_success"]["p"]) == 0.5                # 2 seeds: 1 of 4 patterns, twice
+    stored = {arm: json.loads((coop.ROOT / "results" / "coop" / f"{arm}_s0.json").read_text())
+              for arm in ("none", "max0.1675")}
+    cross = 100 * (np.mean(stored["max0.1675"]["test"]["cross"]["solved"])
+                   - np.mean(stored["none"]["test"]["cross"]["solved"]))
+    row = next(x for x in out[out.index("per map, paired"):].splitlines()
+               if x.startswith("| max0.1675 | 2 | "))
+    assert row.split(" | ")[5] == f"{cross:+.1f} [{cross:+.1f}, {cross:+.1f}]"  # same both seeds
 
 
 def test_the_rule_reads_the_primary_interval_as_stated():
