@@ -172,6 +172,11 @@ def test_04_prints_the_benchmark_references(outputs):
     assert ("| stay | push right | +0.000 | -0.500 | -0.075 | +0.0000 / +0.0000 | "
             "-0.0838 / -0.0126 | -0.2500 / -0.0375 |") in text
     assert "| up | wait | -0.075 | -0.075 | -0.070 | -0.0750 / -0.0750 | -0.0750 / -0.0742 |" in text
+    # the mixture comparison, read at ten paired seeds (results/coop/): by the stated rule
+    assert ("primary comparison (max0.1675 - none, seeds 0,1,2,3,4,5,6,7,8,9): +2.4 points, "
+            "95 % interval [-4.1, +8.9], sign-flip p = 0.551, half-width 6.5 points: "
+            "**no difference this design can detect**") in text
+    assert "| none | 2 | 42.5 % | 42.1 % (4) | -0.4 ± 2.7 | yes | 399 of 1400 |" in text  # fresh
     # the bay study's ten paired seeds (results/coop/bay/): Eq. 5 at alpha 0.5 against none
     assert "| max0.5 | 10 | +77.0 | [+54.8, +99.3] | 0.002 |" in text
     assert "| max0.1675 | 10 | +11.1 | [-4.9, +27.2] | 0.250 |" in text       # the paper's alpha
