@@ -210,7 +210,7 @@ def study_table(name: str) -> dict:
     arm's success against `none`, paired by seed. Writes results/coop_NAME.csv and
     results/coop_NAME_paired.csv; returns {arm: {seed: row}}."""
     should = load_references()[name]["should_give_way"]      # one per test instance
-    rows, done = [], {}
+    rows, done, tests = [], {}, {}
     for arm, results in finished(RESULTS / name, STUDIES[name]).items():
         for seed, result in results.items():
             r = result["test"][name]
@@ -231,6 +231,7 @@ def study_table(name: str) -> dict:
                        agent0_gives_way=float(np.mean([g == 0 for g in gave])) if gave
                        else float("nan"))
             done.setdefault(arm, {})[seed] = row
+            tests.setdefault(arm, {})[seed] = result["test"]
             rows.append(row)
     if not rows:
         sys.exit(f"no {name} seed has finished: python -m experiments.coop {name} none max0.5 "
@@ -270,15 +271,14 @@ def study_table(name: str) -> dict:
         print("|---|---|---|---|---|---|")
         for path in fresh:
             f = json.loads(path.read_text())
-            test = done.get(f["arm"], {}).get(f["seed"])
+            test = tests.get(f["arm"], {}).get(f["seed"])
             if test is None:
                 continue
-            p1, p2 = test["success"], float(np.mean(f["fresh"][name]["solved"]))
-            n1, n2 = test["instances"], len(f["fresh"][name]["solved"])
-            half = 1.96 * np.sqrt(p1 * (1 - p1) / n1 + p2 * (1 - p2) / n2)
-            print(f"| {f['arm']} | {f['seed']} | {100 * p1:.1f} % | {100 * p2:.1f} % "
+            a = agreement(test, f["fresh"], (name,))
+            print(f"| {f['arm']} | {f['seed']} | {100 * a['test']:.1f} % | {100 * a['fresh']:.1f} % "
                   f"({f['instances_seed']}) | "
-                  f"{100 * (p2 - p1):+.1f} ± {100 * half:.1f} | {f['in_train']} of {n2} |")
+                  f"{100 * a['difference']:+.1f} ± {100 * a['half']:.1f} | {f['in_train']} of "
+                  f"{a['episodes']} |")
     if not paired:
         (RESULTS.parent / f"coop_{name}_paired.csv").unlink(missing_ok=True)   # none stale
     else:
@@ -409,30 +409,30 @@ def read_primary(numbers: dict) -> str:
             "(§8.3's rule)")
 
 
+def agreement(test: dict, fresh: dict, names) -> dict:
+    """One policy's mean success over maps `names` on its test split and on fresh instances
+    ({map: {"solved": [...]}} each), their difference and its 95 % half-width from the two
+    samples' binomial errors, map by map (a mean over maps is a stratified mean; §8.3:
+    they must agree within it), and the fresh episodes."""
+    a, b = ([np.asarray(part[n]["solved"], float) for n in names] for part in (test, fresh))
+    var = sum(x.mean() * (1 - x.mean()) / len(x) for x in a + b)
+    p1, p2 = float(np.mean([x.mean() for x in a])), float(np.mean([x.mean() for x in b]))
+    half = float(1.96 * np.sqrt(var) / len(names))
+    return dict(test=p1, fresh=p2, difference=p2 - p1, half=half,
+                agree=abs(p2 - p1) <= half, episodes=sum(len(x) for x in b))
+
+
 def fresh_table(done: dict) -> list:
-    """Each `fresh` result beside its seed's test split: the seven-map mean success on
-    both, their difference and its 95 % half-width from the two samples' binomial errors,
-    map by map (the mean over maps is a stratified mean; §8.3: they must agree within it),
-    and how many fresh instances are also in the train split."""
+    """Each mixture `fresh` result beside its seed's test split (`agreement` over the seven
+    maps), with how many fresh instances are also in the train split."""
     rows = []
     for path in sorted(RESULTS.glob("*_fresh.json")):
         f = json.loads(path.read_text())
         test = done.get(f["arm"], {}).get(f["seed"])
-        if test is None:
-            continue
-        p1, p2, var = [], [], 0.0
-        for name in coop_maps.NAMES:
-            a, b = (np.asarray(r[name]["solved"], float) for r in (test["test"], f["fresh"]))
-            p1.append(a.mean())
-            p2.append(b.mean())
-            var += a.mean() * (1 - a.mean()) / len(a) + b.mean() * (1 - b.mean()) / len(b)
-        half = 1.96 * np.sqrt(var) / len(coop_maps.NAMES)
-        diff = float(np.mean(p2) - np.mean(p1))
-        rows.append(dict(arm=f["arm"], seed=f["seed"], instances_seed=f["instances_seed"],
-                         test=float(np.mean(p1)), fresh=float(np.mean(p2)), difference=diff,
-                         half=float(half), agree=bool(abs(diff) <= half),
-                         episodes=sum(len(f["fresh"][n]["solved"]) for n in coop_maps.NAMES),
-                         in_train=sum(f["in_train"].values()) if "in_train" in f else "?"))
+        if test is not None:
+            rows.append(dict(arm=f["arm"], seed=f["seed"], instances_seed=f["instances_seed"],
+                             in_train=sum(f["in_train"].values()),
+                             **agreement(test["test"], f["fresh"], coop_maps.NAMES)))
     return rows
 
 
