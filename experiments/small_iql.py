@@ -91,6 +91,8 @@ RUNS = {
                           "8 (was 16): one step of 8 envs (was 16), 2000 updates",
                           on_act16_lr(2000, "--gamma", "0.95", "--num-envs", "8",
                                       "--agent-steps-per-update", "8")),
+    "nstep1-gamma95-long": ("n-step on top of act16-lr-gamma95-long", "1 (was 2), 2000 updates",
+                            on_act16_lr(2000, "--gamma", "0.95", "--n-step", "1")),
     "act16-lr-gamma95-ema": ("Polyak-averaged weights validated, on act16-lr-gamma95-long",
                              "--ema 0.99 (online weights), 2000 updates",
                              on_act16_lr(2000, "--gamma", "0.95", "--ema", "0.99")),
