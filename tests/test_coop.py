@@ -109,7 +109,7 @@ def test_stalls_of_the_stored_first_rung_policy(capsys):
 
 
 def test_compare_pairs_the_stored_first_rung_seeds(capsys):
-    """docs/experiments.md §8.1's discount, replay-ratio and n-step comparisons: the stored logs give their numbers."""
+    """docs/experiments.md §8.1's discount, replay-ratio, n-step and width comparisons: the stored logs give their numbers."""
     from experiments import small_iql
     r = small_iql.compare("act16-lr-long", "act16-lr-gamma95-long")
     assert r["seeds"] == 6
@@ -123,6 +123,9 @@ def test_compare_pairs_the_stored_first_rung_seeds(capsys):
     r = small_iql.compare("act16-lr-gamma95-long", "nstep1-gamma95-long")
     assert r["seeds"] == 3 and r["ci_low"] < 0 < r["ci_high"]
     assert "-7.9 points over 3 seeds, 95 % interval -25.4 to +9.6" in capsys.readouterr().out
+    r = small_iql.compare("act16-lr-gamma95-long", "wide-gamma95-long")
+    assert r["seeds"] == 3 and r["ci_low"] > 0
+    assert "+7.9 points over 3 seeds, 95 % interval +4.8 to +10.9" in capsys.readouterr().out
     with pytest.raises(ValueError, match="share 1 seeds"):
         small_iql.compare("act16-lr-long", "act16-lr-nstep8")
 
