@@ -210,9 +210,9 @@ def study_table(name: str) -> dict:
     arm's success against `none`, paired by seed. Writes results/coop_NAME.csv and
     results/coop_NAME_paired.csv; returns {arm: {seed: row}}."""
     should = load_references()[name]["should_give_way"]      # one per test instance
-    rows, done, tests = [], {}, {}
-    for arm, results in finished(RESULTS / name, STUDIES[name]).items():
-        for seed, result in results.items():
+    rows, done, results = [], {}, finished(RESULTS / name, STUDIES[name])
+    for arm, by_seed in results.items():
+        for seed, result in by_seed.items():
             r = result["test"][name]
             solved = np.array(r["solved"], bool)
             if len(solved) != len(should):
@@ -231,7 +231,6 @@ def study_table(name: str) -> dict:
                        agent0_gives_way=float(np.mean([g == 0 for g in gave])) if gave
                        else float("nan"))
             done.setdefault(arm, {})[seed] = row
-            tests.setdefault(arm, {})[seed] = result["test"]
             rows.append(row)
     if not rows:
         sys.exit(f"no {name} seed has finished: python -m experiments.coop {name} none max0.5 "
@@ -271,10 +270,10 @@ def study_table(name: str) -> dict:
         print("|---|---|---|---|---|---|")
         for path in fresh:
             f = json.loads(path.read_text())
-            test = tests.get(f["arm"], {}).get(f["seed"])
-            if test is None:
+            result = results.get(f["arm"], {}).get(f["seed"])
+            if result is None:
                 continue
-            a = agreement(test, f["fresh"], (name,))
+            a = agreement(result["test"], f["fresh"], (name,))
             print(f"| {f['arm']} | {f['seed']} | {100 * a['test']:.1f} % | {100 * a['fresh']:.1f} % "
                   f"({f['instances_seed']}) | "
                   f"{100 * a['difference']:+.1f} ± {100 * a['half']:.1f} | {f['in_train']} of "

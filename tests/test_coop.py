@@ -109,7 +109,8 @@ def test_stalls_of_the_stored_first_rung_policy(capsys):
 
 
 def test_compare_pairs_the_stored_first_rung_seeds(capsys):
-    """docs/experiments.md §8.1's discount, replay-ratio, n-step and width comparisons: the stored logs give their numbers."""
+    """docs/experiments.md §8.1's discount, replay-ratio, n-step and width comparisons: the
+    stored logs give their numbers."""
     from experiments import small_iql
     r = small_iql.compare("act16-lr-long", "act16-lr-gamma95-long")
     assert r["seeds"] == 6
