@@ -119,7 +119,11 @@ class Config:
                                "no --max-agents, sizes or --density)")
     # -- actors
     num_envs: int = setting(16, ge(1), "environments in lock-step; env k explores with "
-                            "0.4^(1 + 7k/(K-1))")
+                            "epsilon_base^(1 + epsilon_alpha k/(K-1))")
+    epsilon_base: float = setting(0.4, unit(open_low=True), "the most exploring env's epsilon "
+                                  "(DHC/Ape-X: 0.4)")
+    epsilon_alpha: float = setting(7.0, ge(0), "how fast epsilon falls across the envs "
+                                   "(DHC/Ape-X: 7; 0: every env at epsilon_base)")
     agent_steps_per_update: int = setting(400, ge(1), "agent-steps collected (at least) "
                                           "between two learner updates")
     # -- replay
@@ -480,9 +484,9 @@ class Replay:
 
 # ============================================================== actors
 
-def epsilons(num_envs: int) -> np.ndarray:
-    """DHC/Ape-X per-actor exploration: eps_k = 0.4^(1 + 7k/(K-1))."""
-    return 0.4 ** (1 + 7 * np.arange(num_envs) / max(num_envs - 1, 1))
+def epsilons(num_envs: int, base: float = 0.4, alpha: float = 7.0) -> np.ndarray:
+    """DHC/Ape-X per-actor exploration: eps_k = base^(1 + alpha k/(K-1)), base 0.4, alpha 7."""
+    return base ** (1 + alpha * np.arange(num_envs) / max(num_envs - 1, 1))
 
 
 class Actors:
@@ -492,7 +496,7 @@ class Actors:
     def __init__(self, cfg: Config, net: Network, curriculum: Curriculum, rng: np.random.Generator,
                  pool: list | None = None):
         self.cfg, self.net, self.curriculum, self.rng = cfg, net, curriculum, rng
-        self.eps = epsilons(cfg.num_envs)
+        self.eps = epsilons(cfg.num_envs, cfg.epsilon_base, cfg.epsilon_alpha)
         self.rewards = Rewards()
         self.expert_rng = np.random.default_rng([cfg.seed, 7])    # PIBT's ties, if random
         self.pool = pool                  # --train-files: (name, maps, starts, goals) each

@@ -193,6 +193,12 @@ def test_first_bit_picks_the_lowest_approved_action():
 def test_epsilons_follow_dhc():
     eps = T.epsilons(16)
     assert eps[0] == pytest.approx(0.4) and eps[-1] == pytest.approx(0.4 ** 8)
+    c = T.Config()
+    assert (T.epsilons(16, c.epsilon_base, c.epsilon_alpha) == eps).all()   # the defaults are DHC's
+    assert T.epsilons(16, 0.4, 3)[-1] == pytest.approx(0.4 ** 4)
+    assert (T.epsilons(4, 0.2, 0) == 0.2).all()
+    with pytest.raises(ValueError, match="--epsilon-base must be in"):
+        T.Config(epsilon_base=0.0).check()
 
 
 def test_cli_rejects_bad_flags():
