@@ -125,8 +125,8 @@ def test_compare_pairs_the_stored_first_rung_seeds(capsys):
     assert r["seeds"] == 3 and r["ci_low"] < 0 < r["ci_high"]
     assert "-7.9 points over 3 seeds, 95 % interval -25.4 to +9.6" in capsys.readouterr().out
     r = small_iql.compare("act16-lr-gamma95-long", "wide-gamma95-long")
-    assert r["seeds"] == 3 and r["ci_low"] > 0
-    assert "+7.9 points over 3 seeds, 95 % interval +4.8 to +10.9" in capsys.readouterr().out
+    assert r["seeds"] == 6 and r["ci_low"] > 0
+    assert "+6.1 points over 6 seeds, 95 % interval +1.6 to +10.5" in capsys.readouterr().out
     with pytest.raises(ValueError, match="share 1 seeds"):
         small_iql.compare("act16-lr-long", "act16-lr-nstep8")
 
