@@ -876,7 +876,8 @@ def coop_references_table(split: str = "test") -> str:
     return "\n".join(lines)
 
 
-def ladder_figure(names=("base", "act64", "act16", "act16-lr-4000", "target10", "sink")):
+def ladder_figure(names=("base", "act64", "act16", "act16-lr-4000", "target10", "sink",
+                         "act16-lr-gamma95-long", "wide-gamma95-long")):
     """Greedy validation success of the first rung's runs (results/small_iql/NAME_s0.csv),
     one agent on 10x10, against updates and against minutes."""
     import evaluate
@@ -894,9 +895,9 @@ def ladder_figure(names=("base", "act64", "act16", "act16-lr-4000", "target10", 
         ax.set(xlabel=x, ylabel="greedy validation success (%)", ylim=(-2, 102))
     a.set_title("one agent, 10x10, pure IQL")
     b.set_title("the same against wall time")
-    fig.legend(*a.get_legend_handles_labels(), loc="lower center", ncol=6, fontsize=8,
+    fig.legend(*a.get_legend_handles_labels(), loc="lower center", ncol=4, fontsize=8,
                frameon=False)
-    fig.tight_layout(rect=(0, 0.08, 1, 1))
+    fig.tight_layout(rect=(0, 0.12, 1, 1))
     return fig
 
 

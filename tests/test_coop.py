@@ -109,8 +109,8 @@ def test_stalls_of_the_stored_first_rung_policy(capsys):
 
 
 def test_compare_pairs_the_stored_first_rung_seeds(capsys):
-    """docs/experiments.md §8.1's discount, replay-ratio, n-step and width comparisons: the
-    stored logs give their numbers."""
+    """docs/experiments.md §8.1's discount, replay-ratio, n-step, width and exploration
+    comparisons: the stored logs give their numbers."""
     from experiments import small_iql
     r = small_iql.compare("act16-lr-long", "act16-lr-gamma95-long")
     assert r["seeds"] == 6
@@ -127,6 +127,9 @@ def test_compare_pairs_the_stored_first_rung_seeds(capsys):
     r = small_iql.compare("act16-lr-gamma95-long", "wide-gamma95-long")
     assert r["seeds"] == 6 and r["ci_low"] > 0
     assert "+6.1 points over 6 seeds, 95 % interval +1.6 to +10.5" in capsys.readouterr().out
+    r = small_iql.compare("act16-lr-gamma95-long", "eps3-gamma95-long")
+    assert r["seeds"] == 6 and r["ci_low"] < 0 < r["ci_high"]
+    assert "+3.7 points over 6 seeds, 95 % interval -1.3 to +8.7" in capsys.readouterr().out
     with pytest.raises(ValueError, match="share 1 seeds"):
         small_iql.compare("act16-lr-long", "act16-lr-nstep8")
 
