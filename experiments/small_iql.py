@@ -9,7 +9,7 @@ DHC rewards: the paper's method on the smallest cases, one lever at a time.
                               # the learner alone on that run's frozen replay: small_iql_offline.csv
     python -m experiments.small_iql stalls POLICY             # where its greedy episodes fail, and why
     python -m experiments.small_iql failures POLICY           # how two agents' greedy episodes fail
-    python -m experiments.small_iql compare A B               # run B against run A, paired by seed
+    python -m experiments.small_iql compare A B [--seeds 3-5] # run B against run A, paired by seed
 
 Every run: 1 thread, acting and learning in turn (--no-overlap: two runs side by
 side use both cores), greedy validation on 50 fixed 10x10 instances (seed 777,
@@ -98,7 +98,7 @@ RUNS = {
                           on_act16_lr(2000, "--gamma", "0.95", "--channels", "32",
                                       "--hidden", "128")),
     "eps3-gamma95-long": ("exploration across the actors on top of act16-lr-gamma95-long",
-                          "eps_k = 0.4^(1 + 3k/15): 0.4 to 0.064 (was 0.4 to 0.0007), 2000 updates",
+                          "eps_k = 0.4^(1 + 3k/15): 0.4 to 0.026 (was 0.4 to 0.0007), 2000 updates",
                           on_act16_lr(2000, "--gamma", "0.95", "--epsilon-alpha", "3")),
     "act16-lr-gamma95-ema": ("Polyak-averaged weights validated, on act16-lr-gamma95-long",
                              "--ema 0.99 (online weights), 2000 updates",
@@ -235,11 +235,14 @@ def endpoint(name: str, seed: int, last: int = 5) -> float:
     return float(success[-last:].mean())
 
 
-def compare(a: str, b: str):
-    """Run B against run A over the seeds both have: the endpoint per seed, the paired mean
-    difference B - A with its 95 % t interval and sign-flip p (stats.paired_seeds)."""
+def compare(a: str, b: str, only=None):
+    """Run B against run A over the seeds both have (or those of them in `only`, e.g. the
+    test seeds alone): the endpoint per seed, the paired mean difference B - A with its
+    95 % t interval and sign-flip p (stats.paired_seeds)."""
     runs = done()
     seeds = sorted({s for n, s in runs if n == a} & {s for n, s in runs if n == b})
+    if only is not None:
+        seeds = [s for s in seeds if s in set(only)]
     if len(seeds) < 2:
         raise ValueError(f"{a} and {b} share {len(seeds)} seeds; a paired comparison needs 2")
     ea, eb = [endpoint(a, s) for s in seeds], [endpoint(b, s) for s in seeds]
@@ -351,9 +354,11 @@ def failures(path, agents: int = 2, instances: int = 50, seed: int = 777, max_st
 
 def main(argv: list):
     if argv[:1] == ["compare"]:
-        if len(argv) != 3 or not all(n in RUNS for n in argv[1:]):
-            sys.exit("usage: python -m experiments.small_iql compare A B (two names of `list`)")
-        return compare(*argv[1:])
+        names, seeds = split_seeds(argv[1:])
+        if len(names) != 2 or not all(n in RUNS for n in names):
+            sys.exit("usage: python -m experiments.small_iql compare A B [--seeds 3-5] "
+                     "(two names of `list`)")
+        return compare(*names, only=seeds if "--seeds" in argv else None)
     if argv[:1] == ["stalls"]:
         if len(argv) != 2:
             sys.exit("usage: python -m experiments.small_iql stalls POLICY")

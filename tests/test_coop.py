@@ -127,6 +127,8 @@ def test_compare_pairs_the_stored_first_rung_seeds(capsys):
     r = small_iql.compare("act16-lr-gamma95-long", "wide-gamma95-long")
     assert r["seeds"] == 6 and r["ci_low"] > 0
     assert "+6.1 points over 6 seeds, 95 % interval +1.6 to +10.5" in capsys.readouterr().out
+    small_iql.main(["compare", "act16-lr-gamma95-long", "wide-gamma95-long", "--seeds", "3-5"])
+    assert "+4.3 points over 3 seeds, 95 % interval -10.1 to +18.6" in capsys.readouterr().out
     r = small_iql.compare("act16-lr-gamma95-long", "eps3-gamma95-long")
     assert r["seeds"] == 6 and r["ci_low"] < 0 < r["ci_high"]
     assert "+3.7 points over 6 seeds, 95 % interval -1.3 to +8.7" in capsys.readouterr().out
