@@ -242,7 +242,8 @@ def compare(a: str, b: str, only=None):
     runs = done()
     seeds = sorted({s for n, s in runs if n == a} & {s for n, s in runs if n == b})
     if only is not None:
-        seeds = [s for s in seeds if s in set(only)]
+        wanted = set(only)
+        seeds = [s for s in seeds if s in wanted]
     if len(seeds) < 2:
         raise ValueError(f"{a} and {b} share {len(seeds)} seeds; a paired comparison needs 2")
     ea, eb = [endpoint(a, s) for s in seeds], [endpoint(b, s) for s in seeds]
