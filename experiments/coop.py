@@ -54,9 +54,11 @@ RECIPE = ["--preset", "cpu", "--prior", "none", "--demo-envs", "0", "--no-curric
           "--learning-starts", "5000", "--batch-size", "32", "--agent-steps-per-update", "16",
           "--lr", "1e-3", "--lr-milestones", "1", "--updates", "1500",
           "--eval-every", "250", "--log-every", "25", "--checkpoint-every", "250",
-          "--gamma", "0.95", "--init", START, "--threads", "1", "--no-overlap"]
+          "--gamma", "0.95", "--init", START, "--threads", "1", "--no-overlap",
+          "--precision", "float32"]
 """the small-map IQL recipe of docs/experiments.md §8.1 (experiments/small_iql.py): the ladder's
-gamma 0.95, from its second rung's weights (START)"""
+gamma 0.95, from its second rung's weights (START). float32 on every CPU: the runs before
+2026-12-18 ran on AVX2 CPUs, where --precision auto is float32; a bf16 CPU keeps it."""
 MIXTURE = ["--updates", "6000", "--eval-every", "1000"]
 """the comparison's budget on the whole mixture (docs/experiments.md §8.3-8.4): 4x RECIPE's
 1500 updates, stated after the seventh pilot and before any arm ran"""

@@ -40,7 +40,8 @@ BASE = ["--prior", "none", "--demo-envs", "0", "--term", "none", "--start-agents
         "--max-agents", "1", "--start-size", "10", "--max-size", "10", "--no-curriculum",
         "--val-size", "10", "--val-agents", "1", "--learning-starts", "5000",
         "--batch-size", "32", "--updates", "400", "--eval-every", "25", "--log-every", "25",
-        "--checkpoint-every", "100", "--threads", "1", "--no-overlap"]
+        "--checkpoint-every", "100", "--threads", "1", "--no-overlap", "--precision", "float32"]
+"""float32 on every CPU, as the issue's command (--no-bf16-encoder) and every stored run had it"""
 ACT16_LR = ["--agent-steps-per-update", "16", "--lr", "1e-3", "--lr-milestones", "1"]
 """the replay ratio that helped, with a constant learning rate: the base of the later levers"""
 

@@ -7,7 +7,7 @@ import pytest
 
 import env as E
 import evaluate
-from experiments import coop, coop_maps
+from experiments import coop, coop_maps, small_iql
 
 
 @pytest.mark.parametrize("split", list(coop_maps.SPLITS))
@@ -91,7 +91,6 @@ def test_stored_references_are_what_the_code_computes():
 
 
 def test_optimal_q_of_one_agent_by_hand():
-    from experiments import small_iql
     best, stay = small_iql.optimal_q([1, 2], gamma=0.99)
     np.testing.assert_allclose(best, [3.0, -0.070 + 0.99 * 3.0])
     np.testing.assert_allclose(stay, [-0.075 + 0.99 * 3.0, -0.075 + 0.99 * (-0.070 + 0.99 * 3.0)])
@@ -99,7 +98,6 @@ def test_optimal_q_of_one_agent_by_hand():
 
 def test_stalls_of_the_stored_first_rung_policy(capsys):
     """docs/experiments.md §8.1 quotes these lines of `small_iql stalls`."""
-    from experiments import small_iql
     small_iql.stalls(small_iql.RESULTS / "policies" / "act16-lr-long_s0.pt")
     out = capsys.readouterr().out
     assert "greedy (the test protocol): 76% solved" in out
@@ -111,7 +109,6 @@ def test_stalls_of_the_stored_first_rung_policy(capsys):
 def test_compare_pairs_the_stored_first_rung_seeds(capsys):
     """docs/experiments.md §8.1's discount, replay-ratio, n-step, width and exploration
     comparisons: the stored logs give their numbers."""
-    from experiments import small_iql
     r = small_iql.compare("act16-lr-long", "act16-lr-gamma95-long")
     assert r["seeds"] == 6
     assert "+9.2 points over 6 seeds, 95 % interval +3.8 to +14.6" in capsys.readouterr().out
@@ -134,6 +131,19 @@ def test_compare_pairs_the_stored_first_rung_seeds(capsys):
     assert "+3.7 points over 6 seeds, 95 % interval -1.3 to +8.7" in capsys.readouterr().out
     with pytest.raises(ValueError, match="share 1 seeds"):
         small_iql.compare("act16-lr-long", "act16-lr-nstep8")
+
+
+def test_the_recipes_run_float32_on_a_bf16_cpu_too(monkeypatch):
+    """Every stored small-map run ran its encoder in float32 (AVX2 CPUs, where `auto` is
+    float32); the recipes pin it, so a CPU with native bf16 runs the same arithmetic."""
+    import model
+    import train as T
+    monkeypatch.setattr(model, "native_bf16", lambda device="cpu": True)
+    for flags in (coop.RECIPE + coop.MIXTURE + coop.ARMS["max0.5"], small_iql.BASE):
+        _, overrides = T.parse_args(flags)
+        cfg = T.make_config(overrides.pop("preset", "cpu"), **overrides)
+        assert model.resolve_precision(cfg.precision) == "float32"
+    assert model.resolve_precision("auto") == "bf16"          # what it guards against
 
 
 def test_the_recipe_starts_from_the_second_rung_and_pilots_stay_apart(monkeypatch, tmp_path):
