@@ -131,7 +131,8 @@ def run(arm: str, seed: int):
     out = train_run(flags + ["--seed", str(seed)],
                     ROOT / "runs" / "coop" / f"{arm}_s{seed}", RESULTS / "logs" / f"{arm}_s{seed}.csv")
     net, _ = model.load_policy(out / "policy.pt")
-    result = dict(arm=arm, seed=seed, flags=flags, test=play(net, split="test"))
+    result = dict(arm=arm, seed=seed, flags=flags, cpu=model.cpu_description(),
+                  test=play(net, split="test"))
     (RESULTS / "policies").mkdir(parents=True, exist_ok=True)
     model.write_text_atomic(RESULTS / f"{arm}_s{seed}.json", json.dumps(result))
     model.copy_atomic(out / "policy.pt", RESULTS / "policies" / f"{arm}_s{seed}.pt")
