@@ -5,6 +5,7 @@ the reward the only difference between the arms, paired by seed.
     python -m experiments.coop references          # greedy, PIBT, the optimum on the test split
     python -m experiments.coop run ARM [ARM ...] --seeds 0-9
     python -m experiments.coop fresh ARM --seeds 0-2   # the same policies on unseen instances
+    python -m experiments.coop replay ARM --seeds 9   # a stored policy's test split played again
     python -m experiments.coop table               # results/coop.csv, coop_paired.csv + markdown
     python -m experiments.coop bay ARM [ARM ...] --seeds 0-9   # the bay study (bay alone)
     python -m experiments.coop bay-fresh ARM --seeds 0-2   # its policies on fresh bay instances
@@ -39,7 +40,7 @@ import env
 import evaluate
 import model
 from experiments import coop_maps, stats
-from experiments.runner import ROOT, cli, split_seeds, train_run
+from experiments.runner import ROOT, SMALL_MAP_PRECISION, cli, split_seeds, train_run
 
 RESULTS = ROOT / "results" / "coop"
 STEPS = 64
@@ -55,10 +56,9 @@ RECIPE = ["--preset", "cpu", "--prior", "none", "--demo-envs", "0", "--no-curric
           "--lr", "1e-3", "--lr-milestones", "1", "--updates", "1500",
           "--eval-every", "250", "--log-every", "25", "--checkpoint-every", "250",
           "--gamma", "0.95", "--init", START, "--threads", "1", "--no-overlap",
-          "--precision", "float32"]
+          "--precision", SMALL_MAP_PRECISION]
 """the small-map IQL recipe of docs/experiments.md §8.1 (experiments/small_iql.py): the ladder's
-gamma 0.95, from its second rung's weights (START). float32 on every CPU: the runs before
-2026-12-18 ran on AVX2 CPUs, where --precision auto is float32; a bf16 CPU keeps it."""
+gamma 0.95, from its second rung's weights (START)"""
 MIXTURE = ["--updates", "6000", "--eval-every", "1000"]
 """the comparison's budget on the whole mixture (docs/experiments.md §8.3-8.4): 4x RECIPE's
 1500 updates, stated after the seventh pilot and before any arm ran"""
@@ -75,6 +75,11 @@ READ_AT = 10
 """the table is read once this many seeds of the primary pair are in (§8.3)"""
 THRESHOLD = 0.8
 """updates to this mean validation success over the maps"""
+
+
+def load(path) -> model.Network:
+    """A stored small-map policy, its encoder at SMALL_MAP_PRECISION whatever the CPU."""
+    return model.load_policy(path, precision=SMALL_MAP_PRECISION)[0]
 
 
 def play(policy, split: str | None = None, seed: int | None = None,
@@ -130,12 +135,29 @@ def run(arm: str, seed: int):
     flags = RECIPE + MIXTURE + ARMS[arm]
     out = train_run(flags + ["--seed", str(seed)],
                     ROOT / "runs" / "coop" / f"{arm}_s{seed}", RESULTS / "logs" / f"{arm}_s{seed}.csv")
-    net, _ = model.load_policy(out / "policy.pt")
     result = dict(arm=arm, seed=seed, flags=flags, cpu=model.cpu_description(),
-                  test=play(net, split="test"))
+                  precision=SMALL_MAP_PRECISION, test=play(load(out / "policy.pt"), split="test"))
     (RESULTS / "policies").mkdir(parents=True, exist_ok=True)
     model.write_text_atomic(RESULTS / f"{arm}_s{seed}.json", json.dumps(result))
     model.copy_atomic(out / "policy.pt", RESULTS / "policies" / f"{arm}_s{seed}.pt")
+
+
+def replay(arm: str, seed: int) -> dict:
+    """(arm, seed)'s stored policy played again on the test split at SMALL_MAP_PRECISION,
+    its JSON's `test` rewritten: for the runs whose test play took `auto`, bf16 on a CPU with
+    native bf16 (docs/experiments.md §8.3). Returns how many instances per map changed."""
+    path = RESULTS / f"{arm}_s{seed}.json"
+    result = json.loads(path.read_text())
+    before = result["test"]
+    after = play(load(RESULTS / "policies" / f"{arm}_s{seed}.pt"), split="test")
+    changed = {name: int(sum(a != b for a, b in zip(before[name]["steps"], after[name]["steps"])))
+               for name in after}
+    result.update(precision=SMALL_MAP_PRECISION, test=after)
+    model.write_text_atomic(path, json.dumps(result))
+    mean = lambda test: 100 * np.mean([np.mean(r["solved"]) for r in test.values()])  # noqa: E731
+    print(f"{arm} s{seed}: instances whose steps changed, per map: {changed}; seven-map mean "
+          f"{mean(before):.1f} -> {mean(after):.1f} %")
+    return changed
 
 
 def alone(name: str) -> list:
@@ -161,7 +183,7 @@ def run_study(name: str, arm: str, seed: int):
     flags = RECIPE + ARMS[arm] + alone(name)
     out = train_run(flags + ["--seed", str(seed)], ROOT / "runs" / f"coop_{name}" / f"{arm}_s{seed}",
                     RESULTS / name / "logs" / f"{arm}_s{seed}.csv")
-    net, _ = model.load_policy(out / "policy.pt")
+    net = load(out / "policy.pt")
     result = dict(arm=arm, seed=seed, flags=flags, test=play(net, split="test", names=(name,)))
     (RESULTS / name / "policies").mkdir(parents=True, exist_ok=True)
     model.write_text_atomic(RESULTS / name / f"{arm}_s{seed}.json", json.dumps(result))
@@ -184,7 +206,7 @@ def study_fresh(name: str, arm: str, seed: int, instances_seed: int = 4):
     """The policy of (arm, seed) from map `name`'s study on 200 instances from
     `instances_seed` (no split's seed), with how many of them coincide with a training
     instance (a short corridor has few distinct starts and goals)."""
-    net, _ = model.load_policy(RESULTS / name / "policies" / f"{arm}_s{seed}.pt")
+    net = load(RESULTS / name / "policies" / f"{arm}_s{seed}.pt")
     maps, starts, goals = coop_maps.instances(name, coop_maps.SPLITS["test"][1], instances_seed)
     result = dict(arm=arm, seed=seed, instances_seed=instances_seed,
                   in_train=in_train(name, maps, starts, goals),
@@ -309,7 +331,7 @@ def fresh(arm: str, seed: int, instances_seed: int = 4):
     """The policy of (arm, seed) on instances of the same maps that no run has seen (drawn
     from `instances_seed`, no split's seed), with how many of them per map coincide with a
     training instance (a short corridor has few distinct starts and goals)."""
-    net, _ = model.load_policy(RESULTS / "policies" / f"{arm}_s{seed}.pt")
+    net = load(RESULTS / "policies" / f"{arm}_s{seed}.pt")
     count = coop_maps.SPLITS["test"][1]
     in_train_by_map = {name: in_train(name, *coop_maps.instances(name, count, instances_seed))
                        for name in coop_maps.NAMES}
@@ -546,7 +568,7 @@ def table():
 
 def main(argv: list):
     studies = [f"{m}{part}" for m in STUDIES for part in ("", "-fresh", "-table")]
-    if not argv or argv[0] not in ["references", "run", "fresh", "table", "pilot"] + studies:
+    if not argv or argv[0] not in ["references", "run", "fresh", "replay", "table", "pilot"] + studies:
         sys.exit(__doc__ + (f"\nunknown command {argv[0]!r}" if argv else ""))
     study, _, part = argv[0].partition("-") if argv[0] in studies else (None, "", "")
     if argv[0] == "references":
@@ -584,7 +606,7 @@ def main(argv: list):
             elif study:
                 (study_fresh if part == "fresh" else run_study)(study, arm, seed)
             else:
-                (run if argv[0] == "run" else fresh)(arm, seed)
+                {"run": run, "fresh": fresh, "replay": replay}[argv[0]](arm, seed)
 
 
 if __name__ == "__main__":

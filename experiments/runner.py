@@ -12,6 +12,10 @@ from model import clear_run_dir, one_line, quiet_broken_pipe, replace_atomic
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "results"
+SMALL_MAP_PRECISION = "float32"
+"""the encoder's precision of every small-map run (small_iql, coop), in training and in
+play: `--precision auto` is float32 on the AVX2 CPUs where their first runs ran, and a CPU
+with native bf16 must not switch it (docs/differences.md 30)"""
 
 
 def train_run(flags: list, out: Path, log_copy: Path) -> Path:

@@ -29,7 +29,7 @@ import env
 import evaluate
 import model
 from experiments import stats
-from experiments.runner import ROOT, cli, split_seeds, train_run
+from experiments.runner import ROOT, SMALL_MAP_PRECISION, cli, split_seeds, train_run
 
 RESULTS = ROOT / "results" / "small_iql"
 THRESHOLD = 0.95
@@ -40,8 +40,8 @@ BASE = ["--prior", "none", "--demo-envs", "0", "--term", "none", "--start-agents
         "--max-agents", "1", "--start-size", "10", "--max-size", "10", "--no-curriculum",
         "--val-size", "10", "--val-agents", "1", "--learning-starts", "5000",
         "--batch-size", "32", "--updates", "400", "--eval-every", "25", "--log-every", "25",
-        "--checkpoint-every", "100", "--threads", "1", "--no-overlap", "--precision", "float32"]
-"""float32 on every CPU, as the issue's command (--no-bf16-encoder) and every stored run had it"""
+        "--checkpoint-every", "100", "--threads", "1", "--no-overlap",
+        "--precision", SMALL_MAP_PRECISION]
 ACT16_LR = ["--agent-steps-per-update", "16", "--lr", "1e-3", "--lr-milestones", "1"]
 """the replay ratio that helped, with a constant learning rate: the base of the later levers"""
 
@@ -272,7 +272,7 @@ def stalls(path, instances: int = 50, seed: int = 777, max_steps: int = 256):
     same 50 as the runs' curve): how its failed episodes end (standing still or looping), the
     greedy step beside the shortening moves at every state it visits, and, where it stands
     still, the learned Q(stay) - Q(best shortening move) against Q*'s (optimal_q)."""
-    policy = model.load_policy(path)[0]
+    policy = model.load_policy(path, precision=SMALL_MAP_PRECISION)[0]
     maps, starts, goals = env.generate_instances(10, 1, instances, env.TESTSET_DENSITY, seed)
     fresh = lambda: evaluate.make_envs(maps, starts, goals, max_steps)     # noqa: E731
     envs = fresh()
@@ -328,7 +328,7 @@ def failures(path, agents: int = 2, instances: int = 50, seed: int = 777, max_st
     """The policy at POLICY greedy on the second rung's validation instances (`agents` on 10x10,
     the runs' curve): how each failed episode ends, the agents' states as a set (on its goal,
     standing still, or moving over the last 50 steps), and whether any two end side by side."""
-    policy = model.load_policy(path)[0]
+    policy = model.load_policy(path, precision=SMALL_MAP_PRECISION)[0]
     maps, starts, goals = env.generate_instances(10, agents, instances, env.TESTSET_DENSITY, seed)
     result = evaluate.run_envs(evaluate.make_envs(maps, starts, goals, max_steps), policy,
                                record=True)

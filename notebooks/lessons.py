@@ -833,10 +833,9 @@ def bay_episodes(policies=None, split=BAY_EPISODE["split"], index=BAY_EPISODE["i
     one row of frames each, at the steps `frames`. Returns (figure, {label: (solved, steps,
     agent 0's cells)})."""
     import evaluate
-    import model
     from experiments import coop, coop_maps
     maps, starts, goals = env.load_instances(coop_maps.split_path(split, "bay"))
-    players = {label: model.load_policy(ROOT / path)[0]
+    players = {label: coop.load(ROOT / path)
                for label, path in (policies or BAY_EPISODE["policies"]).items()}
     players["PIBT (centralised)"] = "pibt"
     fig, axes = plt.subplots(len(frames), len(players), squeeze=False,

@@ -133,17 +133,19 @@ def test_compare_pairs_the_stored_first_rung_seeds(capsys):
         small_iql.compare("act16-lr-long", "act16-lr-nstep8")
 
 
-def test_the_recipes_run_float32_on_a_bf16_cpu_too(monkeypatch):
-    """Every stored small-map run ran its encoder in float32 (AVX2 CPUs, where `auto` is
-    float32); the recipes pin it, so a CPU with native bf16 runs the same arithmetic."""
+def test_small_map_runs_train_and_play_float32_on_a_bf16_cpu_too(monkeypatch):
+    """Training and play of every small-map run pin the encoder to float32, `auto`'s choice
+    on the AVX2 CPUs of their first runs; a CPU with native bf16 would pick bf16."""
     import model
     import train as T
+    from experiments.runner import ROOT
     monkeypatch.setattr(model, "native_bf16", lambda device="cpu": True)
     for flags in (coop.RECIPE + coop.MIXTURE + coop.ARMS["max0.5"], small_iql.BASE):
-        _, overrides = T.parse_args(flags)
-        cfg = T.make_config(overrides.pop("preset", "cpu"), **overrides)
+        args, overrides = T.parse_args(flags)
+        cfg = T.make_config(args.preset or "cpu", **overrides)
         assert model.resolve_precision(cfg.precision) == "float32"
-    assert model.resolve_precision("auto") == "bf16"          # what it guards against
+    assert coop.load(ROOT / coop.START).precision == "float32"     # run, fresh, replay
+    assert model.load_policy(ROOT / coop.START)[0].precision == "bf16"  # what it guards against
 
 
 def test_the_recipe_starts_from_the_second_rung_and_pilots_stay_apart(monkeypatch, tmp_path):
@@ -227,7 +229,7 @@ def test_the_pocket_study_counts_the_agent_with_slack(tmp_path, monkeypatch, cap
     calls = []
     monkeypatch.setattr(coop, "train_run",
                         lambda flags, out, log: calls.append((flags, out, log)) or out)
-    monkeypatch.setattr(coop.model, "load_policy", lambda path: (_ for _ in ()).throw(
+    monkeypatch.setattr(coop.model, "load_policy", lambda path, **_: (_ for _ in ()).throw(
         RuntimeError("stop here")))
     with pytest.raises(RuntimeError, match="stop here"):
         coop.main(["pocket", "max0.5", "--seeds", "2"])
