@@ -177,9 +177,10 @@ def test_04_prints_the_benchmark_references(outputs):
             "95 % interval [-4.1, +8.9], sign-flip p = 0.551, half-width 6.5 points: "
             "**no difference this design can detect**") in text
     assert "| none | 2 | 42.5 % | 42.1 % (4) | -0.4 ± 2.7 | yes | 399 of 1400 |" in text  # fresh
-    # its secondary arms max0.5 (leans positive) and average0.1675 (no lean), read at ten seeds
+    # its secondary arms at ten seeds: max0.5 leans positive, average0.1675 no lean, average0.5 worse
     assert "| max0.5 | mean_success | 10 | +0.085 | [-0.024, +0.194] | 0.119 |" in text
     assert "| average0.1675 | mean_success | 10 | -0.011 | [-0.046, +0.024] | 0.498 |" in text
+    assert "| average0.5 | mean_success | 10 | -0.089 | [-0.164, -0.013] | 0.027 |" in text
     # the bay study's ten paired seeds (results/coop/bay/): Eq. 5 at alpha 0.5 against none
     assert "| max0.5 | 10 | +77.0 | [+54.8, +99.3] | 0.002 |" in text
     assert "| max0.1675 | 10 | +11.1 | [-4.9, +27.2] | 0.250 |" in text       # the paper's alpha
