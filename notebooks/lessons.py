@@ -911,8 +911,9 @@ def main(argv=None):
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("which", nargs="*", metavar="loss|results|gif",
                         help="the pictures to draw (default: all three)")
-    parser.add_argument("--precision", default="auto", choices=model.PRECISIONS,
-                        help="the encoder's precision for the GIF's policies (model.resolve_precision)")
+    parser.add_argument("--precision", default="float32", choices=model.PRECISIONS,
+                        help="the encoder's precision for the GIF's policies: float32, the same "
+                             "GIF on every CPU (model.resolve_precision)")
     args = parser.parse_args(argv)
     which = args.which or ["loss", "results", "gif"]
     if set(which) - {"loss", "results", "gif"}:

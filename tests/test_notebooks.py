@@ -154,10 +154,9 @@ def test_03_prints_the_results_tables(outputs):
     assert f"| DHC | 0 | {100 * float(dhc['success']):.0f} [" in text
     assert "| 4 | +17.8 +- 13.8; 2 vs 10 |" in text          # the paired row the docs quote
     assert "DHC       steps 256, solved False" in text        # the GIF's instance: DHC gridlocks ...
-    # ... CoRS-DHC solves it: 83 steps with the bf16 encoder it was trained with (the GIF),
-    # 81 under float32 (a CPU without native bf16; docs/differences.md 30)
-    steps = 83 if model.resolve_precision("auto") == "bf16" else 81
-    assert f"CoRS-DHC  steps {steps}, solved True" in text
+    # ... CoRS-DHC solves it in 81 steps: the cell plays float32 on every CPU (83 under the
+    # bf16 encoder it was trained with; docs/differences.md 30)
+    assert "CoRS-DHC  steps 81, solved True" in text
 
 
 def test_04_prints_the_benchmark_references(outputs):
