@@ -40,7 +40,8 @@ import env
 import evaluate
 import model
 from experiments import coop_maps, stats
-from experiments.runner import ROOT, SMALL_MAP_PRECISION, cli, split_seeds, train_run
+from experiments.runner import (ROOT, SMALL_MAP_PRECISION, cli, small_map_policy, split_seeds,
+                               train_run)
 
 RESULTS = ROOT / "results" / "coop"
 STEPS = 64
@@ -75,11 +76,6 @@ READ_AT = 10
 """the table is read once this many seeds of the primary pair are in (§8.3)"""
 THRESHOLD = 0.8
 """updates to this mean validation success over the maps"""
-
-
-def load(path) -> model.Network:
-    """A stored small-map policy, its encoder at SMALL_MAP_PRECISION whatever the CPU."""
-    return model.load_policy(path, precision=SMALL_MAP_PRECISION)[0]
 
 
 def play(policy, split: str | None = None, seed: int | None = None,
@@ -136,7 +132,7 @@ def run(arm: str, seed: int):
     out = train_run(flags + ["--seed", str(seed)],
                     ROOT / "runs" / "coop" / f"{arm}_s{seed}", RESULTS / "logs" / f"{arm}_s{seed}.csv")
     result = dict(arm=arm, seed=seed, flags=flags, cpu=model.cpu_description(),
-                  precision=SMALL_MAP_PRECISION, test=play(load(out / "policy.pt"), split="test"))
+                  precision=SMALL_MAP_PRECISION, test=play(small_map_policy(out / "policy.pt"), split="test"))
     (RESULTS / "policies").mkdir(parents=True, exist_ok=True)
     model.write_text_atomic(RESULTS / f"{arm}_s{seed}.json", json.dumps(result))
     model.copy_atomic(out / "policy.pt", RESULTS / "policies" / f"{arm}_s{seed}.pt")
@@ -149,14 +145,15 @@ def replay(arm: str, seed: int) -> dict:
     path = RESULTS / f"{arm}_s{seed}.json"
     result = json.loads(path.read_text())
     before = result["test"]
-    after = play(load(RESULTS / "policies" / f"{arm}_s{seed}.pt"), split="test")
+    after = play(small_map_policy(RESULTS / "policies" / f"{arm}_s{seed}.pt"), split="test")
     changed = {name: int(sum(a != b for a, b in zip(before[name]["steps"], after[name]["steps"])))
                for name in after}
     result.update(precision=SMALL_MAP_PRECISION, test=after)
     model.write_text_atomic(path, json.dumps(result))
-    mean = lambda test: 100 * np.mean([np.mean(r["solved"]) for r in test.values()])  # noqa: E731
+    refs = load_references()
+    mean = [100 * per_seed(dict(test=t), refs)["mean_success"] for t in (before, after)]
     print(f"{arm} s{seed}: instances whose steps changed, per map: {changed}; seven-map mean "
-          f"{mean(before):.1f} -> {mean(after):.1f} %")
+          f"{mean[0]:.1f} -> {mean[1]:.1f} %")
     return changed
 
 
@@ -183,7 +180,7 @@ def run_study(name: str, arm: str, seed: int):
     flags = RECIPE + ARMS[arm] + alone(name)
     out = train_run(flags + ["--seed", str(seed)], ROOT / "runs" / f"coop_{name}" / f"{arm}_s{seed}",
                     RESULTS / name / "logs" / f"{arm}_s{seed}.csv")
-    net = load(out / "policy.pt")
+    net = small_map_policy(out / "policy.pt")
     result = dict(arm=arm, seed=seed, flags=flags, test=play(net, split="test", names=(name,)))
     (RESULTS / name / "policies").mkdir(parents=True, exist_ok=True)
     model.write_text_atomic(RESULTS / name / f"{arm}_s{seed}.json", json.dumps(result))
@@ -206,7 +203,7 @@ def study_fresh(name: str, arm: str, seed: int, instances_seed: int = 4):
     """The policy of (arm, seed) from map `name`'s study on 200 instances from
     `instances_seed` (no split's seed), with how many of them coincide with a training
     instance (a short corridor has few distinct starts and goals)."""
-    net = load(RESULTS / name / "policies" / f"{arm}_s{seed}.pt")
+    net = small_map_policy(RESULTS / name / "policies" / f"{arm}_s{seed}.pt")
     maps, starts, goals = coop_maps.instances(name, coop_maps.SPLITS["test"][1], instances_seed)
     result = dict(arm=arm, seed=seed, instances_seed=instances_seed,
                   in_train=in_train(name, maps, starts, goals),
@@ -331,7 +328,7 @@ def fresh(arm: str, seed: int, instances_seed: int = 4):
     """The policy of (arm, seed) on instances of the same maps that no run has seen (drawn
     from `instances_seed`, no split's seed), with how many of them per map coincide with a
     training instance (a short corridor has few distinct starts and goals)."""
-    net = load(RESULTS / "policies" / f"{arm}_s{seed}.pt")
+    net = small_map_policy(RESULTS / "policies" / f"{arm}_s{seed}.pt")
     count = coop_maps.SPLITS["test"][1]
     in_train_by_map = {name: in_train(name, *coop_maps.instances(name, count, instances_seed))
                        for name in coop_maps.NAMES}

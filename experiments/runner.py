@@ -8,7 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from model import clear_run_dir, one_line, quiet_broken_pipe, replace_atomic
+import model
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "results"
@@ -18,12 +18,18 @@ play: `--precision auto` is float32 on the AVX2 CPUs where their first runs ran,
 with native bf16 must not switch it (docs/differences.md 30)"""
 
 
+def small_map_policy(path):
+    """A stored small-map policy (a Network in eval mode), its encoder at SMALL_MAP_PRECISION
+    whatever the CPU."""
+    return model.load_policy(path, precision=SMALL_MAP_PRECISION)[0]
+
+
 def train_run(flags: list, out: Path, log_copy: Path) -> Path:
     """Train with `flags` into the run folder `out` (emptied first, under its
     lock: a folder a live run holds is refused, never touched); copies its
     log.csv to `log_copy`. Returns the run folder."""
     out, log_copy = Path(out), Path(log_copy)
-    clear_run_dir(out)
+    model.clear_run_dir(out)
     cmd = [sys.executable, str(ROOT / "train.py"), *map(str, flags), "--out", str(out),
            "--no-progress"]
     print(" ".join(cmd[1:]), flush=True)
@@ -33,7 +39,7 @@ def train_run(flags: list, out: Path, log_copy: Path) -> Path:
         last = done.stderr.strip().splitlines()[-1:] or ["(nothing on stderr)"]
         raise RuntimeError(f"train.py for {out} exited {done.returncode}: {last[0]}")
     log_copy.parent.mkdir(parents=True, exist_ok=True)
-    replace_atomic(log_copy, lambda tmp: shutil.copyfile(out / "log.csv", tmp))
+    model.replace_atomic(log_copy, lambda tmp: shutil.copyfile(out / "log.csv", tmp))
     return out
 
 
@@ -45,11 +51,11 @@ def cli(main):
     except KeyboardInterrupt:
         sys.exit("interrupted")
     except BrokenPipeError:
-        quiet_broken_pipe()
+        model.quiet_broken_pipe()
     except Exception as err:              # noqa: BLE001 -- every failure is one line
         if os.environ.get("CORS_TRACEBACK"):
             raise
-        sys.exit(f"error: {one_line(err)} (CORS_TRACEBACK=1 shows where)")
+        sys.exit(f"error: {model.one_line(err)} (CORS_TRACEBACK=1 shows where)")
 
 
 def env_switch(name: str, default: bool = False) -> bool:

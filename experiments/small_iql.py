@@ -29,7 +29,8 @@ import env
 import evaluate
 import model
 from experiments import stats
-from experiments.runner import ROOT, SMALL_MAP_PRECISION, cli, split_seeds, train_run
+from experiments.runner import (ROOT, SMALL_MAP_PRECISION, cli, small_map_policy, split_seeds,
+                               train_run)
 
 RESULTS = ROOT / "results" / "small_iql"
 THRESHOLD = 0.95
@@ -272,7 +273,7 @@ def stalls(path, instances: int = 50, seed: int = 777, max_steps: int = 256):
     same 50 as the runs' curve): how its failed episodes end (standing still or looping), the
     greedy step beside the shortening moves at every state it visits, and, where it stands
     still, the learned Q(stay) - Q(best shortening move) against Q*'s (optimal_q)."""
-    policy = model.load_policy(path, precision=SMALL_MAP_PRECISION)[0]
+    policy = small_map_policy(path)
     maps, starts, goals = env.generate_instances(10, 1, instances, env.TESTSET_DENSITY, seed)
     fresh = lambda: evaluate.make_envs(maps, starts, goals, max_steps)     # noqa: E731
     envs = fresh()
@@ -328,7 +329,7 @@ def failures(path, agents: int = 2, instances: int = 50, seed: int = 777, max_st
     """The policy at POLICY greedy on the second rung's validation instances (`agents` on 10x10,
     the runs' curve): how each failed episode ends, the agents' states as a set (on its goal,
     standing still, or moving over the last 50 steps), and whether any two end side by side."""
-    policy = model.load_policy(path, precision=SMALL_MAP_PRECISION)[0]
+    policy = small_map_policy(path)
     maps, starts, goals = env.generate_instances(10, agents, instances, env.TESTSET_DENSITY, seed)
     result = evaluate.run_envs(evaluate.make_envs(maps, starts, goals, max_steps), policy,
                                record=True)

@@ -834,8 +834,9 @@ def bay_episodes(policies=None, split=BAY_EPISODE["split"], index=BAY_EPISODE["i
     agent 0's cells)})."""
     import evaluate
     from experiments import coop, coop_maps
+    from experiments.runner import small_map_policy
     maps, starts, goals = env.load_instances(coop_maps.split_path(split, "bay"))
-    players = {label: coop.load(ROOT / path)
+    players = {label: small_map_policy(ROOT / path)
                for label, path in (policies or BAY_EPISODE["policies"]).items()}
     players["PIBT (centralised)"] = "pibt"
     fig, axes = plt.subplots(len(frames), len(players), squeeze=False,

@@ -138,13 +138,13 @@ def test_small_map_runs_train_and_play_float32_on_a_bf16_cpu_too(monkeypatch):
     on the AVX2 CPUs of their first runs; a CPU with native bf16 would pick bf16."""
     import model
     import train as T
-    from experiments.runner import ROOT
+    from experiments.runner import ROOT, small_map_policy
     monkeypatch.setattr(model, "native_bf16", lambda device="cpu": True)
     for flags in (coop.RECIPE + coop.MIXTURE + coop.ARMS["max0.5"], small_iql.BASE):
         args, overrides = T.parse_args(flags)
         cfg = T.make_config(args.preset or "cpu", **overrides)
         assert model.resolve_precision(cfg.precision) == "float32"
-    assert coop.load(ROOT / coop.START).precision == "float32"     # run, fresh, replay
+    assert small_map_policy(ROOT / coop.START).precision == "float32"   # run, fresh, replay
     assert model.load_policy(ROOT / coop.START)[0].precision == "bf16"  # what it guards against
 
 

@@ -18,7 +18,6 @@ import numpy as np
 import pytest
 from nbclient import NotebookClient
 
-import model
 from conftest import ROOT
 
 NOTEBOOKS = ["01_worked_examples.ipynb", "02_instability_and_loss.ipynb", "03_results.ipynb",
