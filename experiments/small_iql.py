@@ -10,6 +10,8 @@ DHC rewards: the paper's method on the smallest cases, one lever at a time.
     python -m experiments.small_iql stalls POLICY             # where its greedy episodes fail, and why
     python -m experiments.small_iql failures POLICY           # how two agents' greedy episodes fail
     python -m experiments.small_iql compare A B [--seeds 3-5] # run B against run A, paired by seed
+    python -m experiments.small_iql fresh NAME [--seeds 0-5]  # each seed's last policy on 500
+                              # instances never seen (seed 4242): results/small_iql_fresh.csv
 
 Every run: 1 thread, acting and learning in turn (--no-overlap: two runs side by
 side use both cores), greedy validation on 50 fixed 10x10 instances (seed 777,
@@ -270,6 +272,43 @@ def compare(a: str, b: str, only=None):
     return r
 
 
+FRESH_SEED = 4242
+"""instances for `fresh`: one agent on 10x10 like the validation set (seed 777), other starts,
+goals and maps"""
+
+
+def fresh(name: str, seeds, instances: int = 500, seed: int = FRESH_SEED, max_steps: int = 256):
+    """Each seed's last policy (runs/small_iql/NAME_sSEED/policy.pt) greedy on `instances` fresh
+    one-agent 10x10 instances: its success measured ten times as finely as the 50 validation
+    instances can (a binomial 95 % half-width of about 2 points at 95 %, not 6), with no
+    selection on them. Rows (one per run) go to results/small_iql_fresh.csv, replacing that
+    run's earlier row."""
+    torch.set_num_threads(1)
+    maps, starts, goals = env.generate_instances(10, 1, instances, env.TESTSET_DENSITY, seed)
+    rows = []
+    for k in seeds:
+        path = ROOT / "runs" / "small_iql" / f"{name}_s{k}" / "policy.pt"
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: no policy (python -m experiments.small_iql run "
+                                    f"{name} --seeds {k} makes it)")
+        solved = evaluate.run_instances(maps, starts, goals, small_map_policy(path),
+                                        max_steps).solved
+        p = float(solved.mean())
+        half = 1.96 * np.sqrt(p * (1 - p) / instances)           # binomial (Wald) 95 % half-width
+        rows.append(dict(run=name, seed=k, instances=instances, instance_seed=seed,
+                         success=round(p, 4), half_width=round(float(half), 4),
+                         validation_endpoint=round(endpoint(name, k), 4)))
+        print(f"{name} seed {k}: {100 * p:.1f} % +- {100 * half:.1f} of {instances} fresh "
+              f"instances (validation endpoint {100 * rows[-1]['validation_endpoint']:.1f} %)",
+              flush=True)
+    path = ROOT / "results" / "small_iql_fresh.csv"
+    keys = {(r["run"], str(r["seed"])) for r in rows}
+    with open(path) if path.is_file() else io.StringIO() as f:       # other runs' rows stay
+        old = [r for r in csv.DictReader(f) if (r["run"], r["seed"]) not in keys]
+    model.write_csv_atomic(path, rows[0], old + rows)
+    return rows
+
+
 def optimal_q(d, gamma: float = 0.99, rewards=None):
     """(Q* of the best move, Q* of standing still) of one agent alone at BFS distance d >= 1
     from its goal, under Table I's rewards: d - 1 moves towards it, then the finish."""
@@ -374,6 +413,12 @@ def main(argv: list):
             sys.exit("usage: python -m experiments.small_iql compare A B [--seeds 3-5] "
                      "(two names of `list`)")
         return compare(*names, only=seeds if "--seeds" in argv else None)
+    if argv[:1] == ["fresh"]:
+        names, seeds = split_seeds(argv[1:])
+        if len(names) != 1 or names[0] not in RUNS:
+            sys.exit("usage: python -m experiments.small_iql fresh NAME [--seeds 0-5] "
+                     "(a name of `list`)")
+        return fresh(names[0], seeds)
     if argv[:1] == ["stalls"]:
         if len(argv) != 2:
             sys.exit("usage: python -m experiments.small_iql stalls POLICY")

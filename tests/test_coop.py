@@ -129,8 +129,39 @@ def test_compare_pairs_the_stored_first_rung_seeds(capsys):
     r = small_iql.compare("act16-lr-gamma95-long", "eps3-gamma95-long")
     assert r["seeds"] == 6 and r["ci_low"] < 0 < r["ci_high"]
     assert "+3.7 points over 6 seeds, 95 % interval -1.3 to +8.7" in capsys.readouterr().out
+    r = small_iql.compare("wide-gamma95-long", "wide-decay")
+    assert r["seeds"] == 6 and r["ci_low"] < 0 < r["ci_high"]
+    assert "-2.2 points over 6 seeds, 95 % interval -7.8 to +3.4" in capsys.readouterr().out
+    r = small_iql.compare("wide-gamma95-long", "wide-eps3")
+    assert r["seeds"] == 6 and r["ci_low"] < 0 < r["ci_high"]
+    assert "-2.1 points over 6 seeds, 95 % interval -5.5 to +1.3" in capsys.readouterr().out
     with pytest.raises(ValueError, match="share 1 seeds"):
         small_iql.compare("act16-lr-long", "act16-lr-nstep8")
+
+
+def test_fresh_plays_a_runs_last_policy_on_unseen_instances(tmp_path, monkeypatch, capsys):
+    """`small_iql fresh` finds a run's policy under runs/, plays it greedy on instances that are
+    not the validation set's, and keeps one row per (run, seed) in small_iql_fresh.csv."""
+    import csv
+    import shutil
+    monkeypatch.setattr(small_iql, "ROOT", tmp_path)
+    with pytest.raises(FileNotFoundError, match="run act16-lr-long --seeds 0"):
+        small_iql.fresh("act16-lr-long", [0], instances=4)
+    run_dir = tmp_path / "runs" / "small_iql" / "act16-lr-long_s0"
+    run_dir.mkdir(parents=True)
+    shutil.copy(small_iql.RESULTS / "policies" / "act16-lr-long_s0.pt", run_dir / "policy.pt")
+    (tmp_path / "results").mkdir()
+    with open(tmp_path / "results" / "small_iql_fresh.csv", "w") as f:
+        f.write("run,seed,instances,instance_seed,success,half_width,validation_endpoint\n"
+                "other,0,9,1,0.5,0.1,0.5\nact16-lr-long,0,9,1,0.0,0.0,0.0\n")
+    row, = small_iql.fresh("act16-lr-long", [0], instances=20)
+    assert row["instance_seed"] == small_iql.FRESH_SEED != 777
+    assert 0 < row["success"] <= 1 and row["validation_endpoint"] == pytest.approx(
+        small_iql.endpoint("act16-lr-long", 0))
+    assert "act16-lr-long seed 0:" in capsys.readouterr().out
+    with open(tmp_path / "results" / "small_iql_fresh.csv") as f:
+        stored = list(csv.DictReader(f))
+    assert [(r["run"], r["instances"]) for r in stored] == [("other", "9"), ("act16-lr-long", "20")]
 
 
 def test_small_map_runs_train_and_play_float32_on_a_bf16_cpu_too(monkeypatch):
