@@ -10,8 +10,9 @@ DHC rewards: the paper's method on the smallest cases, one lever at a time.
     python -m experiments.small_iql stalls POLICY             # where its greedy episodes fail, and why
     python -m experiments.small_iql failures POLICY           # how two agents' greedy episodes fail
     python -m experiments.small_iql compare A B [--seeds 3-5] # run B against run A, paired by seed
-    python -m experiments.small_iql fresh NAME [--seeds 0-5]  # each seed's last policy on 500
-                              # instances never seen (seed 4242): results/small_iql_fresh.csv
+    python -m experiments.small_iql fresh NAME [--seeds 0-5] [--instance-seed 4242]
+                              # each seed's last policy on 500 instances never seen in training
+                              # or validation: results/small_iql_fresh.csv
 
 Every run: 1 thread, acting and learning in turn (--no-overlap: two runs side by
 side use both cores), greedy validation on 50 fixed 10x10 instances (seed 777,
@@ -284,8 +285,8 @@ def fresh(name: str, seeds, instances: int = 500, seed: int = FRESH_SEED, max_st
     """Each seed's last policy (runs/small_iql/NAME_sSEED/policy.pt) greedy on `instances` fresh
     one-agent 10x10 instances: its success measured ten times as finely as the 50 validation
     instances can (a binomial 95 % half-width of about 2 points at 95 %, not 6), with no
-    selection on them. Rows (one per run) go to results/small_iql_fresh.csv, replacing that
-    run's earlier row."""
+    selection on them. Rows (one per run and instance seed) go to results/small_iql_fresh.csv,
+    replacing that run's earlier row on the same instances."""
     torch.set_num_threads(1)
     maps, starts, goals = env.generate_instances(10, 1, instances, env.TESTSET_DENSITY, seed)
     rows = []
@@ -305,9 +306,10 @@ def fresh(name: str, seeds, instances: int = 500, seed: int = FRESH_SEED, max_st
               f"instances (validation endpoint {100 * rows[-1]['validation_endpoint']:.1f} %)",
               flush=True)
     path = ROOT / "results" / "small_iql_fresh.csv"
-    keys = {(r["run"], str(r["seed"])) for r in rows}
+    keys = {(r["run"], str(r["seed"]), str(r["instance_seed"])) for r in rows}
     with open(path) if path.is_file() else io.StringIO() as f:       # other runs' rows stay
-        old = [r for r in csv.DictReader(f) if (r["run"], r["seed"]) not in keys]
+        old = [r for r in csv.DictReader(f)
+               if (r["run"], r["seed"], r["instance_seed"]) not in keys]
     model.write_csv_atomic(path, rows[0], old + rows)
     return rows
 
@@ -417,11 +419,17 @@ def main(argv: list):
                      "(two names of `list`)")
         return compare(*names, only=seeds if "--seeds" in argv else None)
     if argv[:1] == ["fresh"]:
-        names, seeds = split_seeds(argv[1:])
+        rest, instance_seed = argv[1:], FRESH_SEED
+        if "--instance-seed" in rest:
+            at = rest.index("--instance-seed")
+            if at + 1 >= len(rest) or not rest[at + 1].isdigit():
+                sys.exit("--instance-seed needs a whole number, e.g. 5151")
+            instance_seed, rest = int(rest[at + 1]), rest[:at] + rest[at + 2:]
+        names, seeds = split_seeds(rest)
         if len(names) != 1 or names[0] not in RUNS:
             sys.exit("usage: python -m experiments.small_iql fresh NAME [--seeds 0-5] "
-                     "(a name of `list`)")
-        return fresh(names[0], seeds)
+                     "[--instance-seed 4242] (a name of `list`)")
+        return fresh(names[0], seeds, seed=instance_seed)
     if argv[:1] == ["stalls"]:
         if len(argv) != 2:
             sys.exit("usage: python -m experiments.small_iql stalls POLICY")

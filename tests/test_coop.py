@@ -153,7 +153,8 @@ def test_fresh_plays_a_runs_last_policy_on_unseen_instances(tmp_path, monkeypatc
     (tmp_path / "results").mkdir()
     with open(tmp_path / "results" / "small_iql_fresh.csv", "w") as f:
         f.write("run,seed,instances,instance_seed,success,half_width,validation_endpoint\n"
-                "other,0,9,1,0.5,0.1,0.5\nact16-lr-long,0,9,1,0.0,0.0,0.0\n")
+                "other,0,9,1,0.5,0.1,0.5\nact16-lr-long,0,9,4242,0.0,0.0,0.0\n"
+                "act16-lr-long,0,9,5151,0.0,0.0,0.0\n")
     row, = small_iql.fresh("act16-lr-long", [0], instances=20)
     assert row["instance_seed"] == small_iql.FRESH_SEED != 777
     assert 0 < row["success"] <= 1 and row["validation_endpoint"] == pytest.approx(
@@ -161,7 +162,8 @@ def test_fresh_plays_a_runs_last_policy_on_unseen_instances(tmp_path, monkeypatc
     assert "act16-lr-long seed 0:" in capsys.readouterr().out
     with open(tmp_path / "results" / "small_iql_fresh.csv") as f:
         stored = list(csv.DictReader(f))
-    assert [(r["run"], r["instances"]) for r in stored] == [("other", "9"), ("act16-lr-long", "20")]
+    assert [(r["run"], r["instance_seed"], r["instances"]) for r in stored] == [
+        ("other", "1", "9"), ("act16-lr-long", "5151", "9"), ("act16-lr-long", "4242", "20")]
 
 
 def test_small_map_runs_train_and_play_float32_on_a_bf16_cpu_too(monkeypatch):
