@@ -135,6 +135,12 @@ def test_compare_pairs_the_stored_first_rung_seeds(capsys):
     r = small_iql.compare("wide-gamma95-long", "wide-eps3")
     assert r["seeds"] == 6 and r["ci_low"] < 0 < r["ci_high"]
     assert "-2.1 points over 6 seeds, 95 % interval -5.5 to +1.3" in capsys.readouterr().out
+    r = small_iql.compare("wide-gamma95-long", "wider-gamma95-long")
+    assert r["seeds"] == 6 and r["ci_low"] < 0 < r["ci_high"]
+    assert "+1.3 points over 6 seeds, 95 % interval -4.5 to +7.1" in capsys.readouterr().out
+    r = small_iql.compare("wide-gamma95-long", "wide-h256")
+    assert r["seeds"] == 6 and r["ci_low"] < 0 < r["ci_high"]
+    assert "+1.6 points over 6 seeds, 95 % interval -1.7 to +4.9" in capsys.readouterr().out
     with pytest.raises(ValueError, match="share 1 seeds"):
         small_iql.compare("act16-lr-long", "act16-lr-nstep8")
 
@@ -481,3 +487,18 @@ def test_in_train_counts_grid_starts_and_goals_together():
     assert coop.in_train("rand8", maps[:5], starts[:5], goals[:5]) == 5
     other = np.roll(maps[:5], 1, axis=0)           # the same agents on another instance's grid
     assert coop.in_train("rand8", other, starts[:5], goals[:5]) == 0
+
+
+def test_stored_fresh_results_give_section_8_1s_numbers():
+    """docs/experiments.md §8.1: the last policies on the 500 fresh instances (seed 4242)."""
+    import csv
+    with open(small_iql.ROOT / "results" / "small_iql_fresh.csv") as f:
+        rows = [r for r in csv.DictReader(f) if r["instance_seed"] == "4242"]
+    share = {}
+    for r in rows:
+        assert r["instances"] == "500"
+        share.setdefault(r["run"], {})[int(r["seed"])] = float(r["success"])
+    for name, mean, at_95 in (("wide-decay", 0.940, 1), ("wide-eps3", 0.931, 1),
+                              ("wider-gamma95-long", 0.958, 5), ("wide-h256", 0.970, 5)):
+        got = [share[name][k] for k in range(6)]
+        assert round(sum(got) / 6, 3) == mean and sum(p >= 0.95 for p in got) == at_95, name
