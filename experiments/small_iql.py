@@ -11,8 +11,9 @@ DHC rewards: the paper's method on the smallest cases, one lever at a time.
     python -m experiments.small_iql failures POLICY           # how two agents' greedy episodes fail
     python -m experiments.small_iql compare A B [--seeds 3-5] # run B against run A, paired by seed
     python -m experiments.small_iql fresh NAME [--seeds 0-5] [--instance-seed 4242]
-                              # each seed's last policy on 500 instances never seen in training
-                              # or validation: results/small_iql_fresh.csv
+                              [--instances 500]
+                              # each seed's last policy on 500 instances that are not the
+                              # validation set's: results/small_iql_fresh.csv
 
 Every run: 1 thread, acting and learning in turn (--no-overlap: two runs side by
 side use both cores), greedy validation on 50 fixed 10x10 instances (seed 777,
@@ -281,20 +282,45 @@ FRESH_SEED = 4242
 goals and maps"""
 
 
+def finished_policy(name: str, seed: int):
+    """runs/small_iql/NAME_sSEED/policy.pt, checked to be the end of the run whose log is
+    committed (results/small_iql/NAME_sSEED.csv): its seed, and its agent-steps those of the
+    log's last row at the run's last update. A run still training, stopped early or rerun
+    since is refused rather than paired with another run's endpoint."""
+    path = ROOT / "runs" / "small_iql" / f"{name}_s{seed}" / "policy.pt"
+    log_path = RESULTS / f"{name}_s{seed}.csv"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no policy (python -m experiments.small_iql run "
+                                f"{name} --seeds {seed} makes it)")
+    if not log_path.is_file():
+        raise FileNotFoundError(f"{log_path}: no log of that run (the run copies it there "
+                                f"when it ends)")
+    state = model.load_checkpoint(path, expect_format=None)
+    log = evaluate.read_log(log_path)
+    logged = (int(log["update"][-1]), int(log["agent_steps"][-1]))
+    held = (state["config"].get("updates"), state.get("counters", {}).get("agent_steps"))
+    if state["config"].get("seed") != seed or held != logged:
+        raise ValueError(f"{path} is not the end of the run logged in {log_path}: seed "
+                         f"{state['config'].get('seed')}, {held[0]} updates and {held[1]} "
+                         f"agent-steps against seed {seed}, {logged[0]} and {logged[1]} (still "
+                         f"training, stopped early, or rerun since?)")
+    return path
+
+
 def fresh(name: str, seeds, instances: int = 500, seed: int = FRESH_SEED, max_steps: int = 256):
-    """Each seed's last policy (runs/small_iql/NAME_sSEED/policy.pt) greedy on `instances` fresh
-    one-agent 10x10 instances: its success measured ten times as finely as the 50 validation
-    instances can (a binomial 95 % half-width of about 2 points at 95 %, not 6), with no
-    selection on them. Rows (one per run and instance seed) go to results/small_iql_fresh.csv,
-    replacing that run's earlier row on the same instances."""
+    """Each seed's last policy (finished_policy) greedy on `instances` one-agent 10x10
+    instances from instance seed `seed`, not the validation set's (777): its success measured
+    ten times as finely as the 50 validation instances can (a binomial 95 % half-width of about
+    2 points at 95 %, not 6), with no selection on them. Rows (one per run, seed, instance seed
+    and count) go to results/small_iql_fresh.csv, replacing only that same row."""
+    seeds = list(seeds)
+    if not seeds:
+        raise ValueError("fresh needs at least one seed")
+    paths = [finished_policy(name, k) for k in seeds]          # every check before any play
     torch.set_num_threads(1)
     maps, starts, goals = env.generate_instances(10, 1, instances, env.TESTSET_DENSITY, seed)
     rows = []
-    for k in seeds:
-        path = ROOT / "runs" / "small_iql" / f"{name}_s{k}" / "policy.pt"
-        if not path.is_file():
-            raise FileNotFoundError(f"{path}: no policy (python -m experiments.small_iql run "
-                                    f"{name} --seeds {k} makes it)")
+    for k, path in zip(seeds, paths):
         solved = evaluate.run_instances(maps, starts, goals, small_map_policy(path),
                                         max_steps).solved
         p = float(solved.mean())
@@ -306,10 +332,10 @@ def fresh(name: str, seeds, instances: int = 500, seed: int = FRESH_SEED, max_st
               f"instances (validation endpoint {100 * rows[-1]['validation_endpoint']:.1f} %)",
               flush=True)
     path = ROOT / "results" / "small_iql_fresh.csv"
-    keys = {(r["run"], str(r["seed"]), str(r["instance_seed"])) for r in rows}
-    with open(path) if path.is_file() else io.StringIO() as f:       # other runs' rows stay
-        old = [r for r in csv.DictReader(f)
-               if (r["run"], r["seed"], r["instance_seed"]) not in keys]
+    key = lambda r: (r["run"], str(r["seed"]), str(r["instance_seed"]), str(r["instances"]))  # noqa: E731
+    new = {key(r) for r in rows}
+    with open(path) if path.is_file() else io.StringIO() as f:       # other rows stay
+        old = [r for r in csv.DictReader(f) if key(r) not in new]
     model.write_csv_atomic(path, rows[0], old + rows)
     return rows
 
@@ -419,17 +445,20 @@ def main(argv: list):
                      "(two names of `list`)")
         return compare(*names, only=seeds if "--seeds" in argv else None)
     if argv[:1] == ["fresh"]:
-        rest, instance_seed = argv[1:], FRESH_SEED
-        if "--instance-seed" in rest:
-            at = rest.index("--instance-seed")
-            if at + 1 >= len(rest) or not rest[at + 1].isdigit():
-                sys.exit("--instance-seed needs a whole number, e.g. 5151")
-            instance_seed, rest = int(rest[at + 1]), rest[:at] + rest[at + 2:]
+        rest, numbers = argv[1:], {"--instance-seed": FRESH_SEED, "--instances": 500}
+        for flag in numbers:
+            if flag in rest:
+                at = rest.index(flag)
+                if at + 1 >= len(rest) or not rest[at + 1].isdigit() or int(rest[at + 1]) < 1:
+                    sys.exit(f"{flag} needs a positive whole number, e.g. {numbers[flag]}")
+                numbers[flag], rest = int(rest[at + 1]), rest[:at] + rest[at + 2:]
         names, seeds = split_seeds(rest)
         if len(names) != 1 or names[0] not in RUNS:
             sys.exit("usage: python -m experiments.small_iql fresh NAME [--seeds 0-5] "
-                     "[--instance-seed 4242] (a name of `list`)")
-        return fresh(names[0], seeds, seed=instance_seed)
+                     "[--instance-seed 4242] [--instances 500] (a name of `list`; seed 0 "
+                     "without --seeds)")
+        return fresh(names[0], seeds, instances=numbers["--instances"],
+                     seed=numbers["--instance-seed"])
     if argv[:1] == ["stalls"]:
         if len(argv) != 2:
             sys.exit("usage: python -m experiments.small_iql stalls POLICY")

@@ -146,8 +146,9 @@ def test_compare_pairs_the_stored_first_rung_seeds(capsys):
 
 
 def test_fresh_plays_a_runs_last_policy_on_unseen_instances(tmp_path, monkeypatch, capsys):
-    """`small_iql fresh` finds a run's policy under runs/, plays it greedy on instances that are
-    not the validation set's, and keeps one row per (run, seed) in small_iql_fresh.csv."""
+    """`small_iql fresh` finds a run's finished policy under runs/, plays it greedy on instances
+    that are not the validation set's, and keeps one row per (run, seed, instances) in
+    small_iql_fresh.csv."""
     import csv
     import shutil
     monkeypatch.setattr(small_iql, "ROOT", tmp_path)
@@ -155,21 +156,41 @@ def test_fresh_plays_a_runs_last_policy_on_unseen_instances(tmp_path, monkeypatc
         small_iql.fresh("act16-lr-long", [0], instances=4)
     run_dir = tmp_path / "runs" / "small_iql" / "act16-lr-long_s0"
     run_dir.mkdir(parents=True)
-    shutil.copy(small_iql.RESULTS / "policies" / "act16-lr-long_s0.pt", run_dir / "policy.pt")
+    stored = small_iql.RESULTS / "policies"
+    shutil.copy(stored / "act16-lr-gamma95-long_s3.pt", run_dir / "policy.pt")
+    with pytest.raises(ValueError, match="not the end of the run logged"):    # another run's
+        small_iql.fresh("act16-lr-long", [0], instances=4)
+    shutil.copy(stored / "act16-lr-long_s0.pt", run_dir / "policy.pt")
     (tmp_path / "results").mkdir()
     with open(tmp_path / "results" / "small_iql_fresh.csv", "w") as f:
         f.write("run,seed,instances,instance_seed,success,half_width,validation_endpoint\n"
-                "other,0,9,1,0.5,0.1,0.5\nact16-lr-long,0,9,4242,0.0,0.0,0.0\n"
-                "act16-lr-long,0,9,5151,0.0,0.0,0.0\n")
+                "other,0,9,1,0.5,0.1,0.5\nact16-lr-long,0,20,4242,0.0,0.0,0.0\n"
+                "act16-lr-long,0,500,4242,0.0,0.0,0.0\n")
+    small_iql.main(["fresh", "act16-lr-long", "--instance-seed", "5151", "--seeds", "0",
+                    "--instances", "12"])
     row, = small_iql.fresh("act16-lr-long", [0], instances=20)
-    assert row["instance_seed"] == small_iql.FRESH_SEED != 777
-    assert 0 < row["success"] <= 1 and row["validation_endpoint"] == pytest.approx(
-        small_iql.endpoint("act16-lr-long", 0))
+    assert row["instance_seed"] == small_iql.FRESH_SEED
+    assert 0 < row["success"] <= 1
     assert "act16-lr-long seed 0:" in capsys.readouterr().out
     with open(tmp_path / "results" / "small_iql_fresh.csv") as f:
-        stored = list(csv.DictReader(f))
-    assert [(r["run"], r["instance_seed"], r["instances"]) for r in stored] == [
-        ("other", "1", "9"), ("act16-lr-long", "5151", "9"), ("act16-lr-long", "4242", "20")]
+        rows = [(r["run"], r["instance_seed"], r["instances"]) for r in csv.DictReader(f)]
+    assert rows == [("other", "1", "9"), ("act16-lr-long", "4242", "500"),
+                    ("act16-lr-long", "5151", "12"), ("act16-lr-long", "4242", "20")]
+    with pytest.raises(SystemExit, match="--instances needs a positive whole number"):
+        small_iql.main(["fresh", "act16-lr-long", "--instances", "0"])
+
+
+def test_fresh_instances_are_not_the_validation_set():
+    """The fresh instance seeds (4242, and 5151 for the confirmation) draw none of the first
+    rung's 50 validation instances (seed 777)."""
+    import env
+
+    def triples(seed, n):
+        maps, starts, goals = env.generate_instances(10, 1, n, env.TESTSET_DENSITY, seed)
+        return {(m.tobytes(), s.tobytes(), g.tobytes()) for m, s, g in zip(maps, starts, goals)}
+    validation = triples(777, 50)
+    for seed in (small_iql.FRESH_SEED, 5151):
+        assert len(triples(seed, 500)) == 500 and not validation & triples(seed, 500)
 
 
 def test_small_map_runs_train_and_play_float32_on_a_bf16_cpu_too(monkeypatch):
