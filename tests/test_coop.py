@@ -523,3 +523,17 @@ def test_stored_fresh_results_give_section_8_1s_numbers():
                               ("wider-gamma95-long", 0.958, 5), ("wide-h256", 0.970, 5)):
         got = [share[name][k] for k in range(6)]
         assert round(sum(got) / 6, 3) == mean and sum(p >= 0.95 for p in got) == at_95, name
+
+
+def test_stored_confirmation_meets_the_first_rung_by_its_stated_rule():
+    """docs/experiments.md §8.1's confirmation: wide-h256 seeds 6-11 on the 500 instances of
+    seed 5151, at least five of six last policies at 95 % or more (stated before the runs)."""
+    import csv
+    with open(small_iql.ROOT / "results" / "small_iql_fresh.csv") as f:
+        got = {int(r["seed"]): float(r["success"]) for r in csv.DictReader(f)
+               if r["run"] == "wide-h256" and r["instance_seed"] == "5151"
+               and r["instances"] == "500"}
+    confirmation = [got[k] for k in range(6, 12)]
+    assert sum(p >= 0.95 for p in confirmation) == 5
+    assert (min(confirmation), max(confirmation)) == (0.908, 0.978)
+    assert min(got[k] for k in range(6)) == 0.95      # seeds 0-5 on the same instances
