@@ -41,7 +41,7 @@ import evaluate
 import model
 from experiments import coop_maps, stats
 from experiments.runner import (ROOT, SMALL_MAP_PRECISION, cli, small_map_policy, split_seeds,
-                               train_run)
+                               take_option, train_run)
 
 RESULTS = ROOT / "results" / "coop"
 STEPS = 64
@@ -586,11 +586,11 @@ def main(argv: list):
                              "runs use coop.RECIPE as stated")
         at = rest.index("--")
         rest, extra = rest[:at], rest[at + 1:]
-    if "--name" in rest:
-        at = rest.index("--name")
-        if argv[0] != "pilot" or at + 1 >= len(rest):
+    rest, given = take_option(rest, "--name")
+    if given is not None:
+        if argv[0] != "pilot" or not given:
             raise ValueError("--name NAME is for `pilot` only, and needs a value")
-        name, rest = rest[at + 1], rest[:at] + rest[at + 2:]
+        name = given
     names, seeds = split_seeds(rest)
     allowed = STUDIES[study] if study else ARMS
     unknown = [n for n in names if n not in allowed]

@@ -86,14 +86,19 @@ def seeds_arg(text: str) -> list:
     return seeds
 
 
+def take_option(argv: list, flag: str) -> tuple:
+    """(the rest of argv, the value after `flag`) with both taken out: the value is None
+    where `flag` is absent, '' where it ends argv (the caller says what it needed)."""
+    if flag not in argv:
+        return list(argv), None
+    at = argv.index(flag)
+    return list(argv[:at]) + list(argv[at + 2:]), argv[at + 1] if at + 1 < len(argv) else ""
+
+
 def split_seeds(argv: list) -> tuple:
     """(names, seeds) from 'NAME [NAME ...] [--seeds 0-9]' (seed 0 without --seeds)."""
-    names, seeds = list(argv), [0]
-    if "--seeds" in names:
-        at = names.index("--seeds")
-        if at + 1 >= len(names):
-            raise ValueError("--seeds needs a value, e.g. 0-9")
-        seeds = seeds_arg(names[at + 1])
-        names = names[:at] + names[at + 2:]
-    return names, seeds
+    names, value = take_option(argv, "--seeds")
+    if value == "":
+        raise ValueError("--seeds needs a value, e.g. 0-9")
+    return names, [0] if value is None else seeds_arg(value)
 

@@ -34,7 +34,7 @@ import evaluate
 import model
 from experiments import stats
 from experiments.runner import (ROOT, SMALL_MAP_PRECISION, cli, small_map_policy, split_seeds,
-                               train_run)
+                               take_option, train_run)
 
 RESULTS = ROOT / "results" / "small_iql"
 THRESHOLD = 0.95
@@ -447,11 +447,11 @@ def main(argv: list):
     if argv[:1] == ["fresh"]:
         rest, numbers = argv[1:], {"--instance-seed": FRESH_SEED, "--instances": 500}
         for flag in numbers:
-            if flag in rest:
-                at = rest.index(flag)
-                if at + 1 >= len(rest) or not rest[at + 1].isdigit() or int(rest[at + 1]) < 1:
+            rest, value = take_option(rest, flag)
+            if value is not None:
+                if not value.isdigit() or int(value) < 1:
                     sys.exit(f"{flag} needs a positive whole number, e.g. {numbers[flag]}")
-                numbers[flag], rest = int(rest[at + 1]), rest[:at] + rest[at + 2:]
+                numbers[flag] = int(value)
         names, seeds = split_seeds(rest)
         if len(names) != 1 or names[0] not in RUNS:
             sys.exit("usage: python -m experiments.small_iql fresh NAME [--seeds 0-5] "
