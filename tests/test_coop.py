@@ -108,39 +108,36 @@ def test_stalls_of_the_stored_first_rung_policy(capsys):
 
 def test_compare_pairs_the_stored_first_rung_seeds(capsys):
     """docs/experiments.md §8.1's discount, replay-ratio, n-step, width and exploration
-    comparisons: the stored logs give their numbers."""
-    r = small_iql.compare("act16-lr-long", "act16-lr-gamma95-long")
-    assert r["seeds"] == 6
-    assert "+9.2 points over 6 seeds, 95 % interval +3.8 to +14.6" in capsys.readouterr().out
-    r = small_iql.compare("act16-lr-gamma95-long", "act16-lr-gamma90-long")
-    assert r["seeds"] == 6 and r["ci_low"] < 0 < r["ci_high"]
-    assert "-1.2 points over 6 seeds, 95 % interval -7.4 to +5.0" in capsys.readouterr().out
-    r = small_iql.compare("act16-lr-gamma95-long", "act8-gamma95-long")
-    assert r["seeds"] == 3 and r["ci_high"] < 0
-    assert "-18.9 points over 3 seeds, 95 % interval -33.4 to -4.5" in capsys.readouterr().out
-    r = small_iql.compare("act16-lr-gamma95-long", "nstep1-gamma95-long")
-    assert r["seeds"] == 3 and r["ci_low"] < 0 < r["ci_high"]
-    assert "-7.9 points over 3 seeds, 95 % interval -25.4 to +9.6" in capsys.readouterr().out
-    r = small_iql.compare("act16-lr-gamma95-long", "wide-gamma95-long")
-    assert r["seeds"] == 6 and r["ci_low"] > 0
-    assert "+6.1 points over 6 seeds, 95 % interval +1.6 to +10.5" in capsys.readouterr().out
+    comparisons: the stored logs give their numbers. Each row: the pair, its seeds, where
+    its interval lies against 0 (above, below, or across), and the line §8.1 quotes."""
+    for a, b, seeds, side, line in (
+            ("act16-lr-long", "act16-lr-gamma95-long", 6, None,
+             "+9.2 points over 6 seeds, 95 % interval +3.8 to +14.6"),
+            ("act16-lr-gamma95-long", "act16-lr-gamma90-long", 6, "across",
+             "-1.2 points over 6 seeds, 95 % interval -7.4 to +5.0"),
+            ("act16-lr-gamma95-long", "act8-gamma95-long", 3, "below",
+             "-18.9 points over 3 seeds, 95 % interval -33.4 to -4.5"),
+            ("act16-lr-gamma95-long", "nstep1-gamma95-long", 3, "across",
+             "-7.9 points over 3 seeds, 95 % interval -25.4 to +9.6"),
+            ("act16-lr-gamma95-long", "wide-gamma95-long", 6, "above",
+             "+6.1 points over 6 seeds, 95 % interval +1.6 to +10.5"),
+            ("act16-lr-gamma95-long", "eps3-gamma95-long", 6, "across",
+             "+3.7 points over 6 seeds, 95 % interval -1.3 to +8.7"),
+            ("wide-gamma95-long", "wide-decay", 6, "across",
+             "-2.2 points over 6 seeds, 95 % interval -7.8 to +3.4"),
+            ("wide-gamma95-long", "wide-eps3", 6, "across",
+             "-2.1 points over 6 seeds, 95 % interval -5.5 to +1.3"),
+            ("wide-gamma95-long", "wider-gamma95-long", 6, "across",
+             "+1.3 points over 6 seeds, 95 % interval -4.5 to +7.1"),
+            ("wide-gamma95-long", "wide-h256", 6, "across",
+             "+1.6 points over 6 seeds, 95 % interval -1.7 to +4.9")):
+        r = small_iql.compare(a, b)
+        assert r["seeds"] == seeds, (a, b)
+        assert side is None or {"above": r["ci_low"] > 0, "below": r["ci_high"] < 0,
+                                "across": r["ci_low"] < 0 < r["ci_high"]}[side], (a, b)
+        assert line in capsys.readouterr().out, (a, b)
     small_iql.main(["compare", "act16-lr-gamma95-long", "wide-gamma95-long", "--seeds", "3-5"])
     assert "+4.3 points over 3 seeds, 95 % interval -10.1 to +18.6" in capsys.readouterr().out
-    r = small_iql.compare("act16-lr-gamma95-long", "eps3-gamma95-long")
-    assert r["seeds"] == 6 and r["ci_low"] < 0 < r["ci_high"]
-    assert "+3.7 points over 6 seeds, 95 % interval -1.3 to +8.7" in capsys.readouterr().out
-    r = small_iql.compare("wide-gamma95-long", "wide-decay")
-    assert r["seeds"] == 6 and r["ci_low"] < 0 < r["ci_high"]
-    assert "-2.2 points over 6 seeds, 95 % interval -7.8 to +3.4" in capsys.readouterr().out
-    r = small_iql.compare("wide-gamma95-long", "wide-eps3")
-    assert r["seeds"] == 6 and r["ci_low"] < 0 < r["ci_high"]
-    assert "-2.1 points over 6 seeds, 95 % interval -5.5 to +1.3" in capsys.readouterr().out
-    r = small_iql.compare("wide-gamma95-long", "wider-gamma95-long")
-    assert r["seeds"] == 6 and r["ci_low"] < 0 < r["ci_high"]
-    assert "+1.3 points over 6 seeds, 95 % interval -4.5 to +7.1" in capsys.readouterr().out
-    r = small_iql.compare("wide-gamma95-long", "wide-h256")
-    assert r["seeds"] == 6 and r["ci_low"] < 0 < r["ci_high"]
-    assert "+1.6 points over 6 seeds, 95 % interval -1.7 to +4.9" in capsys.readouterr().out
     with pytest.raises(ValueError, match="share 1 seeds"):
         small_iql.compare("act16-lr-long", "act16-lr-nstep8")
 
