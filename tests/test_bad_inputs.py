@@ -602,21 +602,19 @@ def test_closed_stdout_and_ctrl_c_end_with_one_line(files, tmp_path):
     import signal
     import subprocess
     import sys
-    import time
-    from conftest import ROOT
+    from conftest import ROOT, wait_for_state
     reader = subprocess.Popen(f"{sys.executable} evaluate.py --policy greedy --limit 2 | head -1",
                               shell=True, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                               text=True)
     out, err = reader.communicate(timeout=120)
     assert len(out.splitlines()) == 1 and "Traceback" not in err and "BrokenPipe" not in err
     run = tmp_path / "run"
-    proc = subprocess.Popen([sys.executable, "train.py", "--preset", "smoke", "--updates", "400",
-                             "--out", str(run), "--no-progress"], cwd=ROOT,
+    # 10^6 smoke updates: no machine finishes them before the signal, so the run is in
+    # progress when it comes (checked, not assumed).
+    proc = subprocess.Popen([sys.executable, "train.py", "--preset", "smoke", "--updates",
+                             "1000000", "--out", str(run), "--no-progress"], cwd=ROOT,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 240
-    while not (run / "checkpoint.pt").exists() and time.time() < deadline:
-        time.sleep(0.2)
-    time.sleep(1.0)
+    wait_for_state(lambda: (run / "checkpoint.pt").exists(), proc, "its first checkpoint")
     proc.send_signal(signal.SIGINT)
     err = proc.communicate(timeout=180)[1]
     assert proc.returncode == 1, err

@@ -5,8 +5,6 @@ import json
 import signal
 import subprocess
 import sys
-import time
-
 import numpy as np
 import pytest
 import torch
@@ -16,7 +14,7 @@ import evaluate
 import model
 import planners
 import train as T
-from conftest import ROOT
+from conftest import ROOT, wait_for_state
 
 
 def tiny(**kw):
@@ -48,25 +46,25 @@ def test_same_seed_same_first_updates(tmp_path):
 
 def test_resume_after_a_kill(tmp_path):
     out = tmp_path / "run"
-    cmd = [sys.executable, "train.py", "--preset", "smoke", "--updates", "120",
+    # 10^6 updates: the kill always lands mid-run, however fast the machine; the resume
+    # then asks for 10 more than the checkpoint holds (a run may be cut to any length >= it).
+    cmd = [sys.executable, "train.py", "--preset", "smoke", "--updates", "1000000",
            "--checkpoint-every", "10", "--out", str(out), "--no-progress"]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    deadline = time.time() + 240
-    while not (out / "checkpoint.pt").exists() and time.time() < deadline:
-        time.sleep(0.2)
-    time.sleep(1.0)
+    wait_for_state(lambda: (out / "checkpoint.pt").exists(), proc, "its first checkpoint")
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    assert proc.returncode != 0, "the run finished before it could be killed"
+    assert proc.returncode == -signal.SIGKILL
     saved = model.load_checkpoint(out / "checkpoint.pt")["learner"]["updates"]
-    assert 10 <= saved < 120 and saved % 10 == 0
-    done = subprocess.run([sys.executable, "train.py", "--resume", str(out), "--no-progress"],
+    assert saved >= 10 and saved % 10 == 0
+    done = subprocess.run([sys.executable, "train.py", "--resume", str(out), "--updates",
+                           str(saved + 10), "--no-progress"],
                           cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     assert f"resumed {out} at update {saved}" in done.stdout
-    assert model.load_checkpoint(out / "checkpoint.pt")["learner"]["updates"] == 120
+    assert model.load_checkpoint(out / "checkpoint.pt")["learner"]["updates"] == saved + 10
     updates = evaluate.read_log(out / "log.csv")["update"]
-    assert updates[-1] == 120 and (np.diff(updates) > 0).all()
+    assert updates[-1] == saved + 10 and (np.diff(updates) > 0).all()
 
 
 def test_bad_checkpoints_give_clear_errors(tmp_path):
