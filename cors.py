@@ -8,6 +8,8 @@ no neighbour, and `shape` leaves that agent's reward as it is.
     average_term        Eq. (2): mean of the others' *actual* rewards (unstable)
     exact_term          Eq. (3): max over the others' joint actions (brute force)
     max_neighbour_term  Eq. (5): mean over neighbours j of max_aj r_j(a_i, a_j)
+    near_term           not the paper: a control, Eq. (5)'s neighbours with a constant
+                        in place of the best replies (docs/experiments/near_control.md)
 
 In the pairwise terms r_j is the step reward of Table I without the team
 finish bonus, when only agents i and j act from the current positions: the
@@ -25,7 +27,9 @@ from env import (ACTIONS, GridEnv, _as_actions, _as_array, _as_int, _is_real, _r
                  heuristic_maps, step_rewards)
 
 NUM_ACTIONS = len(ACTIONS)
-TERMS = ("none", "max", "average")
+TERMS = ("none", "max", "average", "near")
+"""the terms train.py takes: the paper's two, plain DHC, and the control `near`"""
+NEAR_COST = -0.075  # Table I's step cost: `near`'s constant in place of Eq. (5)'s best replies
 PAPER_ALPHA = 0.1675  # paper §V-A, found by the zero-order search of §IV-D
 MAX_EXACT_AGENTS = 6  # exact_term enumerates 5^(n-1) joint actions per agent
 
@@ -53,6 +57,16 @@ def neighbours(positions, radius: int = 2) -> np.ndarray:
     near = np.abs(pos[:, None] - pos[None]).sum(-1) <= radius
     np.fill_diagonal(near, False)
     return near
+
+
+def near_term(positions, radius: int = 2, value: float = NEAR_COST) -> np.ndarray:
+    """(n,) the control of docs/experiments/near_control.md: `value` for every agent with
+    another within Manhattan distance `radius` (Eq. (5)'s neighbour set, d_n), nan for the
+    rest (left unshaped, as Eq. (5) leaves them). A cost of standing near a neighbour, with
+    none of Eq. (5)'s best-reply structure."""
+    if not _is_real(value):
+        raise ValueError(f"value must be a number, got {value!r}")
+    return np.where(neighbours(positions, radius).any(1), float(value), np.nan)
 
 
 def _pair_rewards(env: GridEnv, i, j, actions_i) -> np.ndarray:
@@ -303,7 +317,8 @@ class ShapedEnv:
 
     `term="max"`: Eq. (5) with neighbourhood radius `radius` (d_n = 2);
     `term="average"`: Eq. (2) over all other agents, or over neighbours
-    within `average_radius` if given; `term="none"`: plain DHC.
+    within `average_radius` if given; `term="none"`: plain DHC; `term="near"`:
+    the control `near_term` (not the paper), with Eq. (5)'s neighbours.
     `info["raw_rewards"]` keeps the environment's own rewards and
     `info["term"]` the shaping term (nan where an agent had no neighbour).
     """
@@ -336,6 +351,8 @@ class ShapedEnv:
         obs, raw, terminated, truncated, info = self.env.step(actions)
         if self.term == "average":
             term = average_term(raw, before, self.average_radius)
+        elif self.term == "near":
+            term = near_term(before, self.radius)
         elif self.term == "none":
             term = np.full(len(raw), np.nan)
         info = dict(info, raw_rewards=raw, term=term)

@@ -36,6 +36,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+import cors
+
 NUM_ACTIONS = 5
 
 
@@ -636,8 +638,8 @@ def load_checkpoint(path, expect_format: str | None = CHECKPOINT_FORMAT) -> dict
 def check_run_config(path, config: dict):
     """The few config entries evaluate.py reads (train.Config.check does the rest)."""
     term, alpha = config.get("term", "max"), config.get("alpha", 0.0)
-    if term not in ("none", "max", "average"):
-        raise ValueError(f"{path}: its config's term must be none, max or average, got {term!r}")
+    if term not in cors.TERMS:
+        raise ValueError(f"{path}: its config's term must be one of {cors.TERMS}, got {term!r}")
     if (not isinstance(alpha, (int, float)) or isinstance(alpha, bool)
             or not 0 <= alpha <= 1):
         raise ValueError(f"{path}: its config's alpha must be a number in [0, 1], got {alpha!r}")

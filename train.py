@@ -85,7 +85,8 @@ class Config:
     init: str = setting("", ANY, "policy.pt or checkpoint.pt to start from; empty: fresh weights")
     # -- reward (paper §IV)
     term: str = setting("max", one_of(cors.TERMS), "CoRS term: max (Eq. 5, the paper's), "
-                        "average (Eq. 2), none (plain DHC)")
+                        "average (Eq. 2), none (plain DHC), near (a control, not the paper: "
+                        "cors.near_term)")
     alpha: float = setting(cors.PAPER_ALPHA, unit(), "cooperation coefficient of Eq. (1)")
     conflict: str = setting("paper", one_of(CONFLICT_RULES), "vertex-conflict rule: paper "
                             "(all movers bounce) or dhc (lowest index wins)")

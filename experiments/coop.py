@@ -40,8 +40,8 @@ import env
 import evaluate
 import model
 from experiments import coop_maps, stats
-from experiments.runner import (ROOT, SMALL_MAP_PRECISION, cli, small_map_policy, split_seeds,
-                               take_option, train_run)
+from experiments.runner import (ROOT, SMALL_MAP_PRECISION, cli, provenance, small_map_policy,
+                               split_seeds, take_option, train_run)
 
 RESULTS = ROOT / "results" / "coop"
 STEPS = 64
@@ -69,7 +69,10 @@ ARMS = {
     "average0.5": ["--term", "average", "--alpha", "0.5"],
     "max0.1675": ["--term", "max", "--alpha", str(cors.PAPER_ALPHA)],
     "max0.5": ["--term", "max", "--alpha", "0.5"],
+    "near0.5": ["--term", "near", "--alpha", "0.5"],
 }
+"""near0.5 is a control, not the paper (docs/experiments/near_control.md): Eq. (5)'s mixing
+and neighbours, Table I's step cost in place of the neighbours' best replies"""
 PRIMARY = ("max0.1675", "none")
 """the comparison stated before the runs (§8.2): the paper's term and alpha against plain DHC"""
 READ_AT = 10
@@ -166,6 +169,9 @@ def alone(name: str) -> list:
 
 BAY = alone("bay")
 STUDIES = {name: ("none", "max0.5", "max0.1675", "average0.5") for name in ("bay", "pocket", "door")}
+STUDIES.update(bay=STUDIES["bay"] + ("near0.5",), pocket=STUDIES["pocket"] + ("near0.5",))
+CONTROLS = {"near0.5": "max0.5"}
+"""a control arm and the arm it is read against besides `none` (near_control.md's rule)"""
 """the one-map studies and their arms (the same for each), in the order they run; the first
 two are the primary pair: bay's stated after one pilot seed (100) and before seeds 0-9
 (§8.5), pocket's and door's carried over from bay before any run on their map (§8.6, §8.7)"""
@@ -177,11 +183,12 @@ STUDY_PRIMARY = ("max0.5", "none")
 def run_study(name: str, arm: str, seed: int):
     """One seed of one arm on map `name` alone: its test split instance by instance, its
     validation log and policy under results/coop/NAME/."""
-    flags = RECIPE + ARMS[arm] + alone(name)
+    flags, where = RECIPE + ARMS[arm] + alone(name), provenance()   # the code it starts with
     out = train_run(flags + ["--seed", str(seed)], ROOT / "runs" / f"coop_{name}" / f"{arm}_s{seed}",
                     RESULTS / name / "logs" / f"{arm}_s{seed}.csv")
     net = small_map_policy(out / "policy.pt")
-    result = dict(arm=arm, seed=seed, flags=flags, test=play(net, split="test", names=(name,)))
+    result = dict(arm=arm, seed=seed, flags=flags, **where,
+                  test=play(net, split="test", names=(name,)))
     (RESULTS / name / "policies").mkdir(parents=True, exist_ok=True)
     model.write_text_atomic(RESULTS / name / f"{arm}_s{seed}.json", json.dumps(result))
     model.copy_atomic(out / "policy.pt", RESULTS / name / "policies" / f"{arm}_s{seed}.pt")
@@ -277,12 +284,13 @@ def study_table(name: str) -> dict:
               + reached(by_seed, seeds) + " |")
     paired = []
     for arm in done:
-        common = sorted(set(done[arm]) & set(done.get("none", {})))
-        if arm == "none" or len(common) < 2:
-            continue
-        p = stats.paired_seeds([done["none"][s]["success"] for s in common],
-                               [done[arm][s]["success"] for s in common])
-        paired.append(dict(arm=arm, against="none", measure="success", **p))
+        for against in ("none",) + ((CONTROLS[arm],) if arm in CONTROLS else ()):
+            common = sorted(set(done[arm]) & set(done.get(against, {})))
+            if arm == against or len(common) < 2:
+                continue
+            p = stats.paired_seeds([done[against][s]["success"] for s in common],
+                                   [done[arm][s]["success"] for s in common])
+            paired.append(dict(arm=arm, against=against, measure="success", **p))
     fresh = sorted((RESULTS / name).glob("*_fresh.json"))
     if fresh:
         print(f"\nthe same policies on fresh {name} instances (`{name}-fresh`), against their "
@@ -304,11 +312,11 @@ def study_table(name: str) -> dict:
         (RESULTS.parent / f"coop_{name}_paired.csv").unlink(missing_ok=True)   # none stale
     else:
         model.write_csv_atomic(RESULTS.parent / f"coop_{name}_paired.csv", paired[0], paired)
-        print("\npaired over seeds, arm - none (95 % t interval, exact sign-flip p)\n")
-        print("| arm | seeds | difference | 95 % interval | p |")
-        print("|---|---|---|---|---|")
+        print("\npaired over seeds, arm - against (95 % t interval, exact sign-flip p)\n")
+        print("| arm | against | seeds | difference | 95 % interval | p |")
+        print("|---|---|---|---|---|---|")
         for p in paired:
-            print(f"| {p['arm']} | {p['seeds']} | {100 * p['mean_diff']:+.1f} | "
+            print(f"| {p['arm']} | {p['against']} | {p['seeds']} | {100 * p['mean_diff']:+.1f} | "
                   f"[{100 * p['ci_low']:+.1f}, {100 * p['ci_high']:+.1f}] | {p['p']:.3f} |")
     return done
 

@@ -18,6 +18,23 @@ play: `--precision auto` is float32 on the AVX2 CPUs where their first runs ran,
 with native bf16 must not switch it (docs/differences.md 30)"""
 
 
+def provenance(precision: str = SMALL_MAP_PRECISION) -> dict:
+    """What a result file records of where it ran (issue 40): torch's CPU capability, native
+    bf16, torch's version, the encoder's precision and the commit (with `+dirty` where the
+    tree had uncommitted changes to tracked files)."""
+    import torch
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True,
+                              text=True, timeout=30).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                               cwd=ROOT, capture_output=True, text=True, timeout=30).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        head, dirty = "", ""
+    return dict(cpu=torch.backends.cpu.get_cpu_capability(), native_bf16=model.native_bf16("cpu"),
+                torch=torch.__version__, precision=precision,
+                commit=(head or "unknown") + ("+dirty" if dirty else ""))
+
+
 def small_map_policy(path):
     """A stored small-map policy (a Network in eval mode), its encoder at SMALL_MAP_PRECISION
     whatever the CPU."""

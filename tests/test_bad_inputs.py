@@ -340,7 +340,7 @@ EVALUATE_19 = [
     ("--checkpoint {b}/system.pt", "posix.system"),
     ("--checkpoint {b}/nan.pt", "non-finite values"),
     ("--checkpoint {b}/alpha.pt", r"alpha must be a number in \[0, 1\], got '0.5'"),
-    ("--checkpoint {b}/term.pt", "term must be none, max or average"),
+    ("--checkpoint {b}/term.pt", "term must be one of"),
     ("--checkpoint {b}/wide.pt", "--channels must be <= 1024"),
     ("--checkpoint {b}/fifo", "fifo: is not a regular file"),
     ("--policy greedy --instances {b}/bomb.npz", r"claims shape \(200, 1000, 1000\)"),

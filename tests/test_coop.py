@@ -240,7 +240,7 @@ def test_bay_table_pairs_seeds_and_counts_who_gives_way(tmp_path, monkeypatch, c
     (tmp_path / "coop" / "bay").mkdir(parents=True)
     (tmp_path / "coop" / "references_test.json").write_text(
         json.dumps({"bay": {"should_give_way": [0] * 4}}))     # the fake results' 4 instances
-    solved = {"none": [0.5, 0.25, 0.0], "max0.5": [1.0, 0.75, 0.5]}
+    solved = {"none": [0.5, 0.25, 0.0], "max0.5": [1.0, 0.75, 0.5], "near0.5": [1.0, 0.5, 0.5]}
     for arm, shares in solved.items():
         for seed, share in enumerate(shares):
             ok = [1] * int(4 * share) + [0] * (4 - int(4 * share))
@@ -253,7 +253,9 @@ def test_bay_table_pairs_seeds_and_counts_who_gives_way(tmp_path, monkeypatch, c
     out = capsys.readouterr().out
     assert done["max0.5"][1]["success"] == 0.75 and done["none"][2]["success"] == 0.0
     assert "| none | 3 | 50.0 25.0 0.0 | 25.0 ± 62.1 % |" in out
-    assert "| max0.5 | 3 | +50.0 | [+50.0, +50.0] | 0.250 |" in out   # 2 of 8 sign patterns
+    assert "| max0.5 | none | 3 | +50.0 | [+50.0, +50.0] | 0.250 |" in out   # 2 of 8 sign patterns
+    assert "| near0.5 | none | 3 | +41.7 |" in out
+    assert "| near0.5 | max0.5 | 3 | -8.3 |" in out         # the control, read against Eq. 5 too
     assert done["none"][0]["right_agent_gives_way"] == 0.5
     assert done["max0.5"][0]["right_agent_gives_way"] == 1
     assert (tmp_path / "coop_bay.csv").is_file() and (tmp_path / "coop_bay_paired.csv").is_file()

@@ -203,6 +203,8 @@ def test_shaped_env_records_raw_and_shaped(term):
             want_term = C.average_term(raw, before)
         elif term == "none":
             want_term = np.full(6, np.nan)
+        elif term == "near":
+            want_term = C.near_term(before)
         np.testing.assert_array_equal(info["raw_rewards"], raw)
         np.testing.assert_array_equal(info["term"], want_term)
         np.testing.assert_allclose(shaped, C.shape(raw, want_term, 0.3))
@@ -296,3 +298,24 @@ def test_theorem1_tables_use_the_exact_term():
         C.theorem1_tables(env, 0.5, gamma=1.0)
     with pytest.raises(ValueError, match="two agents"):
         C.theorem1_tables(E.GridEnv(grid, [[0, 0], [0, 1], [0, 2]], [[0, 3], [1, 1], [0, 0]]), 0.5)
+
+
+def test_near_control_costs_a_constant_where_eq5_has_neighbours():
+    # Not the paper: the control of docs/experiments/near_control.md. Its neighbour set is
+    # Eq. (5)'s (Manhattan distance <= 2), its value Table I's step cost, nan elsewhere.
+    pos = np.array([[0, 0], [1, 1], [5, 5], [5, 7], [9, 0]])
+    term = C.near_term(pos)
+    np.testing.assert_array_equal(term[:4], [C.NEAR_COST] * 4)
+    assert np.isnan(term[4])
+    e = make_env("""
+        ......
+        0.1..2
+    """)
+    shaped = C.ShapedEnv(e, "near", 0.5)
+    _, r, _, _, info = shaped.step([0, 0, 0])              # everyone stays
+    near = ~np.isnan(info["term"])
+    assert near.tolist() == [True, True, False]
+    np.testing.assert_allclose(r[near], 0.5 * info["raw_rewards"][near] + 0.5 * C.NEAR_COST)
+    assert r[2] == info["raw_rewards"][2]
+    with pytest.raises(ValueError, match="value must be a number"):
+        C.near_term(pos, value="x")
