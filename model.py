@@ -339,6 +339,10 @@ def one_line(err: Exception, limit: int = 240) -> str:
 
 RUN_FILES = ("config.json", "log.csv", "checkpoint.pt", "policy.pt")
 
+RUN_MARK = ".cors-run"
+"""the file every run folder this project makes holds (train.py's and clear_run_dir's): a
+folder without it is never emptied"""
+
 
 def check_new_run_dir(out, echo=print) -> None:
     """Refuse a folder that holds a run or anything of one (training there
@@ -432,26 +436,39 @@ def run_lock(out):
     finally:
         _HELD.discard(key)
         lock.unlink(missing_ok=True)
-        if created and Path(out).is_dir() and not any(Path(out).iterdir()):
+        if created and Path(out).is_dir() and all(p.name == RUN_MARK for p in Path(out).iterdir()):
+            (Path(out) / RUN_MARK).unlink(missing_ok=True)       # a refused run leaves nothing
             Path(out).rmdir()
 
 
 def clear_run_dir(out):
     """Empty the run folder `out` for a new run, under its lock: a folder a live
-    process holds is refused, never touched. Leaves the folder (empty) in place."""
+    process holds is refused, never touched, and so is a non-empty folder without
+    RUN_MARK (not made by this project). Leaves the folder in place, empty but for
+    its mark (train.py marks the folders it makes); a folder not there stays so."""
     out = Path(out)
-    if not out.exists():
-        return
-    if not out.is_dir():
-        raise ValueError(f"{out} is not a folder")
+    if out.is_symlink() or out.exists() and not out.is_dir():
+        raise ValueError(f"{out} is not a folder (a file or a link): refusing to empty it")
+    if out.is_dir() and not (out / RUN_MARK).is_file() \
+            and any(item.name != ".lock" for item in out.iterdir()):
+        raise ValueError(f"{out} was not made by this project (it has no {RUN_MARK} mark): "
+                         "refusing to empty it; move it away or choose another name")
     with run_lock(out):
+        mark_run_dir(out)
         for item in out.iterdir():
-            if item.name == ".lock":
+            if item.name in (".lock", RUN_MARK):
                 continue
             if item.is_dir() and not item.is_symlink():
                 shutil.rmtree(item)
             else:
                 item.unlink()
+
+
+def mark_run_dir(out) -> None:
+    """Leave RUN_MARK in the run folder `out` (made by this project: clear_run_dir may empty it)."""
+    mark = Path(out) / RUN_MARK
+    if not mark.is_file():
+        mark.write_text("a run folder of the CoRS repository (model.RUN_MARK)\n")
 
 
 def remove_stale_temporaries(folder):

@@ -36,9 +36,9 @@ import evaluate
 import planners
 from env import CONFLICT_RULES, GridEnv, Rewards, _is_real, instance_files, random_instance
 from model import (CHECKPOINT_FORMAT, PRECISIONS, ModelConfig, Network, check_limits,
-                   check_new_run_dir, comm_neighbours, load_checkpoint, load_policy, one_line,
-                   policy_state, remove_stale_temporaries, reschedule, resolve_device, run_lock,
-                   save_atomic, write_text_atomic)
+                   check_new_run_dir, comm_neighbours, load_checkpoint, load_policy, mark_run_dir,
+                   one_line, policy_state, remove_stale_temporaries, reschedule, resolve_device,
+                   run_lock, save_atomic, write_text_atomic)
 
 
 # ============================================================== config
@@ -935,7 +935,10 @@ def train(cfg: Config | None = None, out=None, progress: bool = True, echo=None,
         raise ValueError(f"{out}/checkpoint.pt has a malformed entry ({one_line(err)})") from None
     validation = evaluate.Validation(cfg) if cfg.eval_every else None
     out = Path(out) if out is not None else new_run_dir(cfg)
+    ours = not out.is_dir() or not any(out.iterdir())     # a folder of someone's files is
     with run_lock(out):                   # one lock for every run folder (model.run_lock)
+        if ours:                                          # trained in, never marked for clearing
+            mark_run_dir(out)
         remove_stale_temporaries(out)
         write_text_atomic(out / "config.json", json.dumps(dataclasses.asdict(cfg), indent=1))
         fresh_log = state is None or not (out / "log.csv").is_file()

@@ -40,8 +40,9 @@ import env
 import evaluate
 import model
 from experiments import coop_maps, stats
-from experiments.runner import (ROOT, SMALL_MAP_PRECISION, cli, provenance, small_map_policy,
-                               split_seeds, take_option, train_run)
+from experiments.runner import (ROOT, SMALL_MAP_PRECISION, claim, cli, plain_name, provenance,
+                               small_map_policy, split_seeds, take_option, train_run,
+                               write_result)
 
 RESULTS = ROOT / "results" / "coop"
 STEPS = 64
@@ -133,7 +134,8 @@ def load_references(split: str = "test") -> dict:
 def run(arm: str, seed: int):
     flags = RECIPE + MIXTURE + ARMS[arm]
     out = train_run(flags + ["--seed", str(seed)],
-                    ROOT / "runs" / "coop" / f"{arm}_s{seed}", RESULTS / "logs" / f"{arm}_s{seed}.csv")
+                    ROOT / "runs" / "coop" / f"{arm}_s{seed}", RESULTS / "logs" / f"{arm}_s{seed}.csv",
+                    claims=(RESULTS / f"{arm}_s{seed}.json", RESULTS / "policies" / f"{arm}_s{seed}.pt"))
     result = dict(arm=arm, seed=seed, flags=flags, cpu=model.cpu_description(),
                   precision=SMALL_MAP_PRECISION, test=play(small_map_policy(out / "policy.pt"), split="test"))
     (RESULTS / "policies").mkdir(parents=True, exist_ok=True)
@@ -152,7 +154,7 @@ def replay(arm: str, seed: int) -> dict:
     changed = {name: int(sum(a != b for a, b in zip(before[name]["steps"], after[name]["steps"])))
                for name in after}
     result.update(precision=SMALL_MAP_PRECISION, test=after)
-    model.write_text_atomic(path, json.dumps(result))
+    write_result(path, json.dumps(result))
     refs = load_references()
     mean = [100 * per_seed(dict(test=t), refs)["mean_success"] for t in (before, after)]
     print(f"{arm} s{seed}: instances whose steps changed, per map: {changed}; seven-map mean "
@@ -185,7 +187,9 @@ def run_study(name: str, arm: str, seed: int):
     validation log and policy under results/coop/NAME/."""
     flags, where = RECIPE + ARMS[arm] + alone(name), provenance()   # the code it starts with
     out = train_run(flags + ["--seed", str(seed)], ROOT / "runs" / f"coop_{name}" / f"{arm}_s{seed}",
-                    RESULTS / name / "logs" / f"{arm}_s{seed}.csv")
+                    RESULTS / name / "logs" / f"{arm}_s{seed}.csv",
+                    claims=(RESULTS / name / f"{arm}_s{seed}.json",
+                            RESULTS / name / "policies" / f"{arm}_s{seed}.pt"))
     net = small_map_policy(out / "policy.pt")
     result = dict(arm=arm, seed=seed, flags=flags, **where,
                   test=play(net, split="test", names=(name,)))
@@ -210,6 +214,7 @@ def study_fresh(name: str, arm: str, seed: int, instances_seed: int = 4):
     """The policy of (arm, seed) from map `name`'s study on 200 instances from
     `instances_seed` (no split's seed), with how many of them coincide with a training
     instance (a short corridor has few distinct starts and goals)."""
+    claim(RESULTS / name / f"{arm}_s{seed}_fresh.json")
     net = small_map_policy(RESULTS / name / "policies" / f"{arm}_s{seed}.pt")
     maps, starts, goals = coop_maps.instances(name, coop_maps.SPLITS["test"][1], instances_seed)
     result = dict(arm=arm, seed=seed, instances_seed=instances_seed,
@@ -336,6 +341,7 @@ def fresh(arm: str, seed: int, instances_seed: int = 4):
     """The policy of (arm, seed) on instances of the same maps that no run has seen (drawn
     from `instances_seed`, no split's seed), with how many of them per map coincide with a
     training instance (a short corridor has few distinct starts and goals)."""
+    claim(RESULTS / f"{arm}_s{seed}_fresh.json")
     net = small_map_policy(RESULTS / "policies" / f"{arm}_s{seed}.pt")
     count = coop_maps.SPLITS["test"][1]
     in_train_by_map = {name: in_train(name, *coop_maps.instances(name, count, instances_seed))
@@ -598,7 +604,7 @@ def main(argv: list):
     if given is not None:
         if argv[0] != "pilot" or not given:
             raise ValueError("--name NAME is for `pilot` only, and needs a value")
-        name = given
+        name = plain_name(given)
     names, seeds = split_seeds(rest)
     allowed = STUDIES[study] if study else ARMS
     unknown = [n for n in names if n not in allowed]

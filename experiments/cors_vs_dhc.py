@@ -26,7 +26,7 @@ import cors
 import evaluate
 import model
 import train
-from experiments.runner import ROOT, cli, train_run
+from experiments.runner import ROOT, cli, plain_name, train_run
 from experiments.stats import paired, wilson
 from model import copy_atomic, write_csv_atomic
 
@@ -215,7 +215,8 @@ def main(argv):
         for seed in rest[1:]:
             run(rest[0], int(seed))
     elif cmd == "evaluate":
-        names = rest or [f"{a}_s{s}" for a, s in finished_runs()]
+        names = [plain_name(n, "evaluate NAME") for n in rest] or [
+            f"{a}_s{s}" for a, s in finished_runs()]
         for name in names:
             if name == "greedy":
                 evaluate_policy("greedy", "greedy")

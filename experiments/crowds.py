@@ -25,7 +25,7 @@ import evaluate
 import model
 import planners
 import train
-from experiments.runner import ROOT, cli, train_run
+from experiments.runner import ROOT, claim, cli, train_run
 
 AGENTS, INSTANCES, SEED = (32, 64), 50, train.Config().val_seed
 RESULTS = ROOT / "results" / "crowds"
@@ -174,10 +174,11 @@ def evaluation(policy, escape: int = 0) -> dict:
 def run(name: str):
     RESULTS.mkdir(parents=True, exist_ok=True)
     if name in MADE:
+        claim(RESULTS / f"{name}.csv", RESULTS / f"{name}.json")
         (RESULTS / f"{name}.csv").write_bytes(Path(MADE[name][1]).read_bytes())
     else:
         train_run(RUNS[name][2] + ["--threads", "1"], ROOT / "runs" / "crowds" / name,
-                  RESULTS / f"{name}.csv")
+                  RESULTS / f"{name}.csv", claims=(RESULTS / f"{name}.json",))
     evaluate_run(name)
 
 

@@ -28,7 +28,7 @@ import cors
 import evaluate
 import model
 import train
-from experiments.runner import ROOT, cli
+from experiments.runner import ROOT, claim, cli
 
 RESULTS = ROOT / "results" / "fig4"
 WARM_START = ROOT / "checkpoints" / "cpu_max.pt"
@@ -184,16 +184,18 @@ def config(alpha: float, seed: int, updates: int = UPDATES, **overrides) -> trai
 def twins(alpha: float, seed: int, updates: int = UPDATES, progress: bool = False,
           fresh: bool = False) -> dict:
     cfg = config(alpha, seed, updates, **({"init": ""} if fresh else {}))
+    path = RESULTS / f"twins{'_fresh' if fresh else ''}_a{alpha:g}_s{seed}.csv"
+    claim(path)
     out = train_twins(cfg, WARM_START, terms=("average", "max"), progress=progress)
     RESULTS.mkdir(parents=True, exist_ok=True)
     log = out["log"]
-    path = RESULTS / f"twins{'_fresh' if fresh else ''}_a{alpha:g}_s{seed}.csv"
     model.write_csv_atomic(path, None, [list(log)] + list(zip(*(log[k].tolist() for k in log))))
     return out
 
 
 def own(alpha: float, term: str, seed: int, updates: int = UPDATES):
     out = ROOT / "runs" / "fig4" / f"own_{term}_a{alpha:g}_s{seed}"
+    claim(RESULTS / f"own_{term}_a{alpha:g}_s{seed}.csv")
     model.clear_run_dir(out)               # under its lock: never a live run's folder
     train.train(config(alpha, seed, updates, term=term), out, progress=False, echo=lambda s: None)
     RESULTS.mkdir(parents=True, exist_ok=True)

@@ -3,6 +3,7 @@
 runs/ (git-ignored), its log.csv copied into results/ so the numbers outlive
 the folder."""
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -16,6 +17,49 @@ SMALL_MAP_PRECISION = "float32"
 """the encoder's precision of every small-map run (small_iql, coop), in training and in
 play: `--precision auto` is float32 on the AVX2 CPUs where their first runs ran, and a CPU
 with native bf16 must not switch it (docs/differences.md 30)"""
+
+
+OVERWRITE = False
+"""set by `--overwrite` on any experiment command (`cli`): only then may a command replace a
+result file that is already there; without it, it refuses before any work (`claim`)"""
+PLAIN_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+-]{0,63}")
+
+
+def plain_name(text, what: str = "--name") -> str:
+    """`text` if it is a plain name (it becomes part of a file name), else a one-line refusal:
+    no '/', no '..', nothing hidden, at most 64 characters."""
+    if not isinstance(text, str) or not PLAIN_NAME.fullmatch(text) or ".." in text:
+        raise ValueError(f"{what} {text!r} must be a plain name (letters, digits and . _ + -, "
+                         "at most 64, not starting with . or -, no '..' or '/'): it becomes part "
+                         "of a file name under runs/ and results/")
+    return text
+
+
+def _shown(path) -> str:
+    path = Path(path)
+    return str(path.relative_to(ROOT)) if path.is_absolute() and path.is_relative_to(ROOT) \
+        else str(path)
+
+
+def claim(*paths) -> None:
+    """Refuse, before any work, a command that would replace a result file already there
+    (a finished seed, a log, a stored policy), unless `--overwrite` was given."""
+    there = [p for p in paths if Path(p).exists()]
+    if there and not OVERWRITE:
+        more = f" (and {len(there) - 1} more)" if len(there) > 1 else ""
+        raise ValueError(f"{_shown(there[0])}{more} is already there: a command replaces a "
+                         "result only when told to, add --overwrite")
+
+
+def write_result(path, text: str) -> None:
+    """Write a result file whole (atomically). Where it is already there with other content,
+    refused unless `--overwrite`; the same content is a no-op."""
+    path = Path(path)
+    if path.is_file() and path.read_text() != text and not OVERWRITE:
+        raise ValueError(f"{_shown(path)} is already there with other content: a command "
+                         "replaces a result only when told to, add --overwrite")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    model.write_text_atomic(path, text)
 
 
 def provenance(precision: str = SMALL_MAP_PRECISION) -> dict:
@@ -41,11 +85,14 @@ def small_map_policy(path):
     return model.load_policy(path, precision=SMALL_MAP_PRECISION)[0]
 
 
-def train_run(flags: list, out: Path, log_copy: Path) -> Path:
-    """Train with `flags` into the run folder `out` (emptied first, under its
-    lock: a folder a live run holds is refused, never touched); copies its
-    log.csv to `log_copy`. Returns the run folder."""
+def train_run(flags: list, out: Path, log_copy: Path, claims=()) -> Path:
+    """Train with `flags` into the run folder `out` (emptied first, under its lock: a folder
+    a live run holds is refused, never touched, and so is one the project did not make);
+    copies its log.csv to `log_copy`. `log_copy` and `claims` (the result files the caller
+    writes after the run) must not be there yet, unless --overwrite (`claim`), checked before
+    anything is touched. Returns the run folder."""
     out, log_copy = Path(out), Path(log_copy)
+    claim(log_copy, *claims)
     model.clear_run_dir(out)
     cmd = [sys.executable, str(ROOT / "train.py"), *map(str, flags), "--out", str(out),
            "--no-progress"]
@@ -62,9 +109,13 @@ def train_run(flags: list, out: Path, log_copy: Path) -> Path:
 
 def cli(main):
     """`main(sys.argv[1:])`, with any refusal or failed step as one line on
-    stderr and a non-zero exit, never a traceback."""
+    stderr and a non-zero exit, never a traceback. `--overwrite` anywhere is taken out
+    and sets OVERWRITE."""
+    global OVERWRITE
+    argv = sys.argv[1:]
+    OVERWRITE = "--overwrite" in argv
     try:
-        main(sys.argv[1:])
+        main([a for a in argv if a != "--overwrite"])
     except KeyboardInterrupt:
         sys.exit("interrupted")
     except BrokenPipeError:

@@ -240,9 +240,17 @@ def offline(run_dir, names, updates: int = 400, every: int = 50):
                          end_success=float(curve[-1]), seconds=round(time.perf_counter() - t0),
                          curve=" ".join(f"{100 * c:.0f}" for c in curve)))
         print(rows[-1], flush=True)
+    merge_offline(rows)
+
+
+def merge_offline(rows: list) -> None:
+    """results/small_iql_offline.csv with `rows` in, keyed by (learner, run): a row of the
+    same learner on another run stays."""
     path = ROOT / "results" / "small_iql_offline.csv"
-    with open(path) if path.is_file() else io.StringIO() as f:       # other learners' rows stay
-        old = [r for r in csv.DictReader(f) if r["learner"] not in names]
+    key = lambda r: (r["learner"], str(r["run"]))                     # noqa: E731
+    new = {key(r) for r in rows}
+    with open(path) if path.is_file() else io.StringIO() as f:       # other rows stay
+        old = [r for r in csv.DictReader(f) if key(r) not in new]
     model.write_csv_atomic(path, rows[0], old + rows)
 
 

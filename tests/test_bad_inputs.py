@@ -509,6 +509,7 @@ def test_experiments_never_clear_a_live_run(tmp_path):
     import os
     run = tmp_path / "run"
     run.mkdir()
+    model.mark_run_dir(run)                                     # a folder the project made
     (run / "log.csv").write_text("update\n1\n")
     (run / ".lock").write_text(str(os.getpid()))
     with pytest.raises(ValueError, match="in use by another process"):
@@ -517,7 +518,25 @@ def test_experiments_never_clear_a_live_run(tmp_path):
     (run / ".lock").unlink()
     (run / "sub").mkdir()
     model.clear_run_dir(run)
-    assert run.is_dir() and not any(run.iterdir())
+    assert run.is_dir() and [p.name for p in run.iterdir()] == [model.RUN_MARK]
+
+
+def test_a_folder_the_project_did_not_make_is_never_emptied(tmp_path):
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    (foreign / "thesis.tex").write_text("years of work")
+    with pytest.raises(ValueError, match="not made by this project"):
+        model.clear_run_dir(foreign)
+    assert (foreign / "thesis.tex").read_text() == "years of work"
+    (tmp_path / "link").symlink_to(foreign)
+    with pytest.raises(ValueError, match="not a folder"):
+        model.clear_run_dir(tmp_path / "link")
+    model.clear_run_dir(tmp_path / "new")                       # nothing there: nothing made
+    assert not (tmp_path / "new").exists()
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    model.clear_run_dir(empty)                                  # nothing to lose: taken, marked
+    assert (empty / model.RUN_MARK).is_file()
 
 
 def test_runs_without_out_never_share_a_folder(tmp_path, monkeypatch):

@@ -215,7 +215,7 @@ def test_the_recipe_starts_from_the_second_rung_and_pilots_stay_apart(monkeypatc
     assert "--channels" not in coop.RECIPE and "--hidden" not in coop.RECIPE
     T.initial_network(T.make_config("cpu", init=str(ROOT / coop.START)), "cpu")  # no mismatch
     calls = []
-    monkeypatch.setattr(coop, "train_run", lambda flags, out, log: calls.append((flags, out, log)))
+    monkeypatch.setattr(coop, "train_run", lambda flags, out, log, claims=(): calls.append((flags, out, log)))
     coop.main(["pilot", "none", "max0.5", "--seeds", "100", "--name", "try"])
     assert [c[2].relative_to(coop.RESULTS).as_posix() for c in calls] == [
         "pilots/try_none_s100.csv", "pilots/try_max0.5_s100.csv"]
@@ -287,7 +287,7 @@ def test_the_pocket_study_counts_the_agent_with_slack(tmp_path, monkeypatch, cap
     assert (tmp_path / "coop_pocket.csv").is_file()
     calls = []
     monkeypatch.setattr(coop, "train_run",
-                        lambda flags, out, log: calls.append((flags, out, log)) or out)
+                        lambda flags, out, log, claims=(): calls.append((flags, out, log)) or out)
     monkeypatch.setattr(coop.model, "load_policy", lambda path, **_: (_ for _ in ()).throw(
         RuntimeError("stop here")))
     with pytest.raises(RuntimeError, match="stop here"):
@@ -348,7 +348,7 @@ def test_a_bay_seed_leaves_its_result_and_policy_in_a_fresh_folder(tmp_path, mon
     monkeypatch.setattr(coop, "RESULTS", tmp_path / "coop")
     cfg = T.make_config("smoke")
 
-    def fake_train_run(flags, out, log):
+    def fake_train_run(flags, out, log, claims=()):
         out.mkdir(parents=True)
         net = T.initial_network(cfg, "cpu")
         model.save_atomic(model.policy_state(net, dataclasses.asdict(cfg), {}), out / "policy.pt")
@@ -367,7 +367,7 @@ def test_the_mixture_comparison_runs_the_stated_budget(monkeypatch):
     after the seventh pilot): its flags come after RECIPE's 1500, so they are the ones used."""
     seen = []
 
-    def fake_train_run(flags, out, log):
+    def fake_train_run(flags, out, log, claims=()):
         seen.append(flags)
         raise RuntimeError("stop here")
 
@@ -536,3 +536,88 @@ def test_stored_confirmation_meets_the_first_rung_by_its_stated_rule():
     assert sum(p >= 0.95 for p in confirmation) == 5
     assert (min(confirmation), max(confirmation)) == (0.908, 0.978)
     assert min(got[k] for k in range(6)) == 0.95      # seeds 0-5 on the same instances
+
+
+@pytest.mark.parametrize("name", ["/tmp/elsewhere", "../pilot", "../../../x", "a/b", ".hidden",
+                                  "", "-x", "a" * 65, "bay..6"])
+def test_a_name_that_would_be_a_path_is_refused_before_any_work(name, monkeypatch):
+    """issue 41, names are names: --name becomes part of runs/ and results/ file names."""
+    calls = []
+    monkeypatch.setattr(coop, "train_run", lambda *a, **k: calls.append(a))
+    with pytest.raises(ValueError, match="plain name|needs a value"):
+        coop.main(["pilot", "none", "--seeds", "100", "--name", name])
+    assert calls == []
+
+
+def test_a_finished_result_is_replaced_only_when_told(monkeypatch, tmp_path, capsys):
+    """issue 41: a run, a pilot or a fresh play whose result file is already there refuses
+    before any work, with one line; --overwrite lets it go on. The check is train_run's own
+    (its log copy and the caller's claims), so every experiment that trains has it."""
+    import subprocess
+    import sys
+    from conftest import ROOT
+    from experiments import runner
+    monkeypatch.setattr(coop, "RESULTS", tmp_path / "coop")
+    (tmp_path / "coop" / "pilots").mkdir(parents=True)
+    kept = tmp_path / "coop" / "pilots" / "bay6_none_s100.csv"
+    kept.write_text("update,loss\n" + "".join(f"{k},0.1\n" for k in range(48)))
+    started = []
+    monkeypatch.setattr(runner.model, "clear_run_dir", lambda out: started.append(out))
+    with pytest.raises(ValueError, match="bay6_none_s100.csv is already there.*--overwrite"):
+        coop.main(["pilot", "none", "--seeds", "100", "--name", "bay6"])
+    assert started == [] and len(kept.read_text().splitlines()) == 49
+    (tmp_path / "coop" / "bay").mkdir()
+    (tmp_path / "coop" / "bay" / "none_s3.json").write_text("{}")
+    with pytest.raises(ValueError, match="none_s3.json is already there"):
+        coop.main(["bay", "none", "--seeds", "3"])
+    with pytest.raises(ValueError, match="none_s3_fresh.json is already there"):
+        (tmp_path / "coop" / "bay" / "none_s3_fresh.json").write_text("{}")
+        coop.main(["bay-fresh", "none", "--seeds", "3"])
+    assert started == []
+    monkeypatch.setattr(runner, "OVERWRITE", True)
+    monkeypatch.setattr(runner.subprocess, "run", lambda *a, **k: (_ for _ in ()).throw(
+        RuntimeError("train.py would start here")))
+    with pytest.raises(RuntimeError, match="would start here"):
+        coop.main(["pilot", "none", "--seeds", "100", "--name", "bay6"])
+    assert len(started) == 1
+    monkeypatch.undo()
+    # and from the command line: one line, exit 1, --overwrite taken by runner.cli
+    done = subprocess.run([sys.executable, "-m", "experiments.coop", "pilot", "none", "--seeds",
+                           "100", "--name", "../pilot"], cwd=ROOT, capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 1 and len(done.stderr.strip().splitlines()) == 1
+    assert "plain name" in done.stderr
+
+
+def test_write_result_refuses_other_content_unless_told(tmp_path, monkeypatch):
+    from experiments import runner
+    path = tmp_path / "r.json"
+    runner.write_result(path, "{}")
+    runner.write_result(path, "{}")                              # the same: a no-op
+    with pytest.raises(ValueError, match="other content.*--overwrite"):
+        runner.write_result(path, '{"a": 1}')
+    assert path.read_text() == "{}"
+    monkeypatch.setattr(runner, "OVERWRITE", True)
+    runner.write_result(path, '{"a": 1}')
+    assert path.read_text() == '{"a": 1}'
+
+
+def test_offline_rows_are_keyed_by_learner_and_run(tmp_path, monkeypatch):
+    """issue 41: `small_iql offline OTHER_RUN schedule` once deleted another run's
+    `schedule` row; rows are keyed by (learner, run) now."""
+    path = tmp_path / "results" / "small_iql_offline.csv"
+    path.parent.mkdir()
+    fields = ["learner", "changes", "run", "episodes", "solved", "end_success", "seconds", "curve"]
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fields)
+        w.writeheader()
+        w.writerow(dict(learner="schedule", changes="{}", run="runs/small_iql/act64_s0",
+                        episodes=1, solved=0, end_success=0.5, seconds=1, curve="50"))
+    monkeypatch.setattr(small_iql, "ROOT", tmp_path)
+    monkeypatch.setattr(small_iql, "OFFLINE", {"schedule": {}})
+    rows = [dict(learner="schedule", changes="{}", run="runs/other_s0", episodes=2, solved=1,
+                 end_success=0.9, seconds=1, curve="90")]
+    small_iql.merge_offline(rows)
+    with open(path) as f:
+        assert [(r["learner"], r["run"]) for r in csv.DictReader(f)] == [
+            ("schedule", "runs/small_iql/act64_s0"), ("schedule", "runs/other_s0")]
