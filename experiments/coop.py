@@ -72,6 +72,10 @@ ARMS = {
     "max0.5": ["--term", "max", "--alpha", "0.5"],
     "near0.5": ["--term", "near", "--alpha", "0.5"],
 }
+DOSE = (0.05, 0.1, 0.25, 0.35, 0.7, 0.9)
+"""bay's dose curve (docs/experiments/bay_dose.md): Eq. 5 at these alphas beside the stored
+0 (none), 0.1675 and 0.5"""
+ARMS.update({f"max{a:g}": ["--term", "max", "--alpha", f"{a:g}"] for a in DOSE})
 """near0.5 is a control, not the paper (docs/experiments/near_control.md): Eq. (5)'s mixing
 and neighbours, Table I's step cost in place of the neighbours' best replies"""
 PRIMARY = ("max0.1675", "none")
@@ -171,7 +175,8 @@ def alone(name: str) -> list:
 
 BAY = alone("bay")
 STUDIES = {name: ("none", "max0.5", "max0.1675", "average0.5") for name in ("bay", "pocket", "door")}
-STUDIES.update(bay=STUDIES["bay"] + ("near0.5",), pocket=STUDIES["pocket"] + ("near0.5",))
+STUDIES.update(bay=STUDIES["bay"] + ("near0.5",) + tuple(f"max{a:g}" for a in DOSE),
+               pocket=STUDIES["pocket"] + ("near0.5",))
 CONTROLS = {"near0.5": "max0.5"}
 """a control arm and the arm it is read against besides `none` (near_control.md's rule)"""
 """the one-map studies and their arms (the same for each), in the order they run; the first
