@@ -479,6 +479,15 @@ def at_least(low: int):
     return integer
 
 
+def threads(text: str) -> int:
+    """An argparse type: a torch thread count, 1 to 4x this machine's cores."""
+    value = at_least(1)(text)
+    if value > 4 * (os.cpu_count() or 1):
+        raise argparse.ArgumentTypeError(f"must be <= {4 * (os.cpu_count() or 1)} on this "
+                                         f"machine, got {value}")
+    return value
+
+
 def number(low: float = -math.inf, high: float = math.inf):
     """An argparse type: a finite number in [low, high]."""
     def real(text: str) -> float:
@@ -504,7 +513,8 @@ def main(argv=None):
         sys.exit("interrupted")
 
 
-def _main(argv=None):
+def build_parser() -> argparse.ArgumentParser:
+    """evaluate.py's command line (its cross-flag checks are _main's)."""
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--checkpoint", default=str(DEFAULT_CHECKPOINT),
@@ -538,7 +548,7 @@ def _main(argv=None):
     p.add_argument("--precision", choices=PRECISIONS, default="auto",
                    help="the encoder's arithmetic: auto (bf16 only where this CPU or GPU runs it "
                         "natively), float32 or bf16; a policy file does not choose it [auto]")
-    p.add_argument("--threads", type=at_least(1), default=1,
+    p.add_argument("--threads", type=threads, default=1,
                    help="torch threads; 1 is fastest on a 2-core machine, busy or idle "
                         "(benchmarks/eval_threads.py) [1]")
     p.add_argument("--json", help="write the results here")
@@ -547,6 +557,11 @@ def _main(argv=None):
     p.add_argument("--versus", action="append", metavar="POLICY",
                    help="with --gif: another checkpoint, or greedy / pibt; may be repeated")
     p.add_argument("--index", type=at_least(0), default=0, help="with --gif: which instance [0]")
+    return p
+
+
+def _main(argv=None):
+    p = build_parser()
     args = p.parse_args(argv)
     if args.versus and not args.gif:
         p.error("--versus goes with --gif")

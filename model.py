@@ -72,7 +72,7 @@ def native_bf16(device="cpu") -> bool:
     """Whether `device` runs bfloat16 matrix work in hardware: on CPU, AVX512-BF16 or AMX
     (torch's AVX512 kernels in use, not capped by ATEN_CPU_CAPABILITY / ONEDNN_MAX_CPU_ISA);
     on CUDA, torch.cuda.is_bf16_supported(). Elsewhere oneDNN emulates it, ~10x slower
-    than float32 (docs/experiments.md §7)."""
+    than float32 (docs/experiments/speed.md)."""
     device = torch.device(device)
     if device.type == "cuda":
         return torch.cuda.is_bf16_supported()

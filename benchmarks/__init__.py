@@ -3,30 +3,21 @@
 
 Every table starts with `machine_line()`: the CPU capability torch uses and
 whether it runs bfloat16 natively, the two facts a speed figure depends on
-(docs/experiments.md §7). Counts on the command line go through `count`, so
+(docs/experiments/speed.md). Counts on the command line go through `count`, so
 a zero or negative one is refused with one line, as in train.py.
 """
-import argparse
 import os
 import sys
 
 import torch
 
-from evaluate import at_least
+from evaluate import at_least, threads  # noqa: F401 -- threads: the benchmarks' --threads
 from model import cpu_description
 
 
 def count(low: int = 1):
     """An argparse type: an integer >= `low` (evaluate.py's rule)."""
     return at_least(low)
-
-
-def threads(text: str) -> int:
-    value = count(1)(text)
-    if value > 4 * (os.cpu_count() or 1):
-        raise argparse.ArgumentTypeError(f"must be <= {4 * (os.cpu_count() or 1)} on this "
-                                         f"machine, got {value}")
-    return value
 
 
 def machine_line() -> str:

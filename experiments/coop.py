@@ -1,5 +1,5 @@
 """Does CoRS make agents cooperate? The cooperation benchmark (issue 23,
-docs/experiments.md §8): pure IQL on small maps where someone must give way,
+docs/experiments/benchmark.md): pure IQL on small maps where someone must give way,
 the reward the only difference between the arms, paired by seed.
 
     python -m experiments.coop references          # greedy, PIBT, the optimum on the test split
@@ -49,7 +49,7 @@ STEPS = 64
 """the benchmark's episode limit, in training, validation and the table (4x the longest
 optimum or lower bound, 16 steps on rand12)"""
 START = "results/small_iql/policies/two-gamma95-init-ep64_s0.pt"
-"""the second rung's policy (two agents on 10x10, docs/experiments.md §8.1): every arm and seed
+"""the second rung's policy (two agents on 10x10, docs/experiments/second_rung.md): every arm and seed
 starts from these weights, so the arms differ only in what the rewards teach after it"""
 RECIPE = ["--preset", "cpu", "--prior", "none", "--demo-envs", "0", "--no-curriculum",
           "--train-files", "testsets/coop/train", "--val-files", "testsets/coop/val",
@@ -59,10 +59,10 @@ RECIPE = ["--preset", "cpu", "--prior", "none", "--demo-envs", "0", "--no-curric
           "--eval-every", "250", "--log-every", "25", "--checkpoint-every", "250",
           "--gamma", "0.95", "--init", START, "--threads", "1", "--no-overlap",
           "--precision", SMALL_MAP_PRECISION]
-"""the small-map IQL recipe of docs/experiments.md §8.1 (experiments/small_iql.py): the ladder's
+"""the small-map IQL recipe of docs/experiments/first_rung.md (experiments/small_iql.py): the ladder's
 gamma 0.95, from its second rung's weights (START)"""
 MIXTURE = ["--updates", "6000", "--eval-every", "1000"]
-"""the comparison's budget on the whole mixture (docs/experiments.md §8.3-8.4): 4x RECIPE's
+"""the comparison's budget on the whole mixture (docs/experiments/mixture.md, pilots.md): 4x RECIPE's
 1500 updates, stated after the seventh pilot and before any arm ran"""
 ARMS = {
     "none": ["--term", "none"],
@@ -78,10 +78,13 @@ DOSE = (0.05, 0.1, 0.25, 0.35, 0.7, 0.9)
 ARMS.update({f"max{a:g}": ["--term", "max", "--alpha", f"{a:g}"] for a in DOSE})
 """near0.5 is a control, not the paper (docs/experiments/near_control.md): Eq. (5)'s mixing
 and neighbours, Table I's step cost in place of the neighbours' best replies"""
+MIXTURE_ARMS = ("none", "average0.1675", "average0.5", "max0.1675", "max0.5")
+"""the mixture comparison's arms (docs/experiments/mixture.md), stated before its runs; the
+later arms (near0.5, the dose curve) are one-map studies' only"""
 PRIMARY = ("max0.1675", "none")
-"""the comparison stated before the runs (§8.2): the paper's term and alpha against plain DHC"""
+"""the comparison stated before the runs (docs/experiments/mixture.md): the paper's term and alpha against plain DHC"""
 READ_AT = 10
-"""the table is read once this many seeds of the primary pair are in (§8.3)"""
+"""the table is read once this many seeds of the primary pair are in (mixture.md)"""
 THRESHOLD = 0.8
 """updates to this mean validation success over the maps"""
 
@@ -150,7 +153,7 @@ def run(arm: str, seed: int):
 def replay(arm: str, seed: int) -> dict:
     """(arm, seed)'s stored policy played again on the test split at SMALL_MAP_PRECISION,
     its JSON's `test` rewritten: for the runs whose test play took `auto`, bf16 on a CPU with
-    native bf16 (docs/experiments.md §8.3). Returns how many instances per map changed."""
+    native bf16 (docs/experiments/mixture.md). Returns how many instances per map changed."""
     path = RESULTS / f"{arm}_s{seed}.json"
     result = json.loads(path.read_text())
     before = result["test"]
@@ -167,7 +170,7 @@ def replay(arm: str, seed: int) -> dict:
 
 
 def alone(name: str) -> list:
-    """The recipe on one map alone (the one-map studies, docs/experiments.md §8.5-8.7):
+    """The recipe on one map alone (the one-map studies: docs/experiments/bay.md, pocket.md, door.md):
     its train split, 1200 updates, validated on its 40 validation instances every 200."""
     return ["--train-files", f"testsets/coop/train/{name}.npz",
             "--val-files", f"testsets/coop/val/{name}.npz", "--updates", "1200", "--eval-every", "200"]
@@ -181,7 +184,7 @@ CONTROLS = {"near0.5": "max0.5"}
 """a control arm and the arm it is read against besides `none` (near_control.md's rule)"""
 """the one-map studies and their arms (the same for each), in the order they run; the first
 two are the primary pair: bay's stated after one pilot seed (100) and before seeds 0-9
-(§8.5), pocket's and door's carried over from bay before any run on their map (§8.6, §8.7)"""
+(bay.md), pocket's and door's carried over from bay before any run on their map (pocket.md, door.md)"""
 BAY_ARMS = STUDIES["bay"]
 STUDY_PRIMARY = ("max0.5", "none")
 """every one-map study's primary comparison: max0.5 - none"""
@@ -243,7 +246,7 @@ def reached(by_seed: dict, seeds) -> str:
 
 def study_table(name: str) -> dict:
     """Map `name`'s study: per arm and seed, test success, average steps and, among the
-    solved episodes, the share where the agent that should give way (§8.2; instances where
+    solved episodes, the share where the agent that should give way (benchmark.md; instances where
     either choice is optimal left out) did, and the share where agent 0 did (a seed with
     none solved has neither); each
     arm's success against `none`, paired by seed. Writes results/coop_NAME.csv and
@@ -356,7 +359,7 @@ def fresh(arm: str, seed: int, instances_seed: int = 4):
     model.write_text_atomic(RESULTS / f"{arm}_s{seed}_fresh.json", json.dumps(result))
 
 
-def finished(folder=None, arms=ARMS) -> dict:
+def finished(folder=None, arms=MIXTURE_ARMS) -> dict:
     """{arm: {seed: result}} of every ARM_sSEED.json in `folder` (results/coop/)."""
     folder, out = RESULTS if folder is None else folder, {}
     for arm in arms:
@@ -423,7 +426,7 @@ def interval(values, scale: float = 1.0, unit: str | None = None) -> str:
 
 
 def verdict(ci_low: float, ci_high: float) -> str:
-    """§8.3's rule, stated before the runs, on the primary comparison's 95 % interval."""
+    """mixture.md's rule, stated before the runs, on the primary comparison's 95 % interval."""
     if ci_low > 0:
         return "CoRS helps"
     if ci_high < 0:
@@ -433,7 +436,7 @@ def verdict(ci_low: float, ci_high: float) -> str:
 
 def read_primary(numbers: dict) -> str:
     """The primary comparison (PRIMARY, the seven-map mean success on the test split, paired
-    by seed) in one line: read under §8.3's rule once READ_AT seeds are in, not before."""
+    by seed) in one line: read under mixture.md's rule once READ_AT seeds are in, not before."""
     shaped, against = PRIMARY
     common = sorted(set(numbers.get(shaped, {})) & set(numbers.get(against, {})))
     if len(common) < READ_AT:
@@ -446,13 +449,13 @@ def read_primary(numbers: dict) -> str:
             f"{100 * p['mean_diff']:+.1f} points, 95 % interval "
             f"[{100 * p['ci_low']:+.1f}, {100 * p['ci_high']:+.1f}], sign-flip p = {p['p']:.3f}, "
             f"half-width {100 * half:.1f} points: **{verdict(p['ci_low'], p['ci_high'])}** "
-            "(§8.3's rule)")
+            "(mixture.md's rule)")
 
 
 def agreement(test: dict, fresh: dict, names) -> dict:
     """One policy's mean success over maps `names` on its test split and on fresh instances
     ({map: {"solved": [...]}} each), their difference and its 95 % half-width from the two
-    samples' binomial errors, map by map (a mean over maps is a stratified mean; §8.3:
+    samples' binomial errors, map by map (a mean over maps is a stratified mean; mixture.md:
     they must agree within it), and the fresh episodes."""
     a, b = ([np.asarray(part[n]["solved"], float) for n in names] for part in (test, fresh))
     var = sum(x.mean() * (1 - x.mean()) / len(x) for x in a + b)
@@ -539,7 +542,7 @@ def table():
         shaped, against = PRIMARY
         primary = len(set(done.get(shaped, {})) & set(done.get(against, {})))
         print("\npaired over seeds, arm - none (95 % t interval, exact sign-flip p); "
-              f"§8.3 reads it once {READ_AT} seeds of {shaped} and {against} are in "
+              f"mixture.md reads it once {READ_AT} seeds of {shaped} and {against} are in "
               f"({primary} so far)\n")
         print("| arm | measure | seeds | difference | 95 % interval | p |")
         print("|---|---|---|---|---|---|")
@@ -571,11 +574,11 @@ def table():
                   f"{'yes' if f['agree'] else 'no'} | {f['in_train']} of {f['episodes']} |")
     print("\nper seed: the seven-map mean success on the test split (bay / pocket), %, and the "
           "runs' minutes\n")
-    print("| seed | " + " | ".join(f"`{arm}`" for arm in ARMS) + " | minutes a run |")
-    print("|---|" + "---|" * (len(ARMS) + 1))
+    print("| seed | " + " | ".join(f"`{arm}`" for arm in MIXTURE_ARMS) + " | minutes a run |")
+    print("|---|" + "---|" * (len(MIXTURE_ARMS) + 1))
     at = {(r["arm"], r["seed"]): r for r in rows}
     for seed in sorted({r["seed"] for r in rows}):
-        runs = [at.get((arm, seed)) for arm in ARMS]
+        runs = [at.get((arm, seed)) for arm in MIXTURE_ARMS]
         cells = [f"{100 * r['mean_success']:.1f} ({100 * r['bay_success']:.1f} / "
                  f"{100 * r['pocket_success']:.1f})" if r else "–" for r in runs]
         minutes = [r["minutes"] for r in runs if r]
@@ -611,7 +614,7 @@ def main(argv: list):
             raise ValueError("--name NAME is for `pilot` only, and needs a value")
         name = plain_name(given)
     names, seeds = split_seeds(rest)
-    allowed = STUDIES[study] if study else ARMS
+    allowed = STUDIES[study] if study else ARMS if argv[0] == "pilot" else MIXTURE_ARMS
     unknown = [n for n in names if n not in allowed]
     if unknown or not names:
         raise ValueError(f"unknown or no arms {unknown}; choose from {list(allowed)}")

@@ -4,7 +4,7 @@ behind this repo's first results) and at random (the published PIBT code's
 rule), under the argmax protocol and under the stall escape.
 
     python -m experiments.experts run      # results/experts.json (about 15 min at 1 thread)
-    python -m experiments.experts table    # the markdown table of docs/experiments.md
+    python -m experiments.experts table    # the markdown table of docs/experiments/expert.md
 
 Random ties and the escape are seeded (--seed of evaluate.py: 1 here), so
 the numbers repeat. Every row: success %, average steps, arrived % and the

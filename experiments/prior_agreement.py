@@ -16,7 +16,6 @@ import torch
 
 import env
 import evaluate
-from benchmarks import threads
 from experiments.runner import cli
 import planners
 from model import load_policy
@@ -55,7 +54,7 @@ def main(argv=None):
     p.add_argument("policy")
     p.add_argument("--agents", nargs="+", type=evaluate.at_least(1), default=[4, 16])
     p.add_argument("--instances", type=evaluate.at_least(1), default=30)
-    p.add_argument("--threads", type=threads, default=1)
+    p.add_argument("--threads", type=evaluate.threads, default=1)
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     for n in args.agents:

@@ -209,7 +209,7 @@ OFFLINE = {
 
 def offline(run_dir, names, updates: int = 400, every: int = 50):
     """Each OFFLINE learner (fresh weights, torch seed 0) trained `updates` times on the
-    replay frozen in RUN_DIR/checkpoint.pt (`run act64` makes the one docs §8.1 uses),
+    replay frozen in RUN_DIR/checkpoint.pt (`run act64` makes the one docs/experiments/first_rung.md uses),
     greedy validation every `every` updates; rows to results/small_iql_offline.csv."""
     import dataclasses
     import time

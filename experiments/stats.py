@@ -1,4 +1,4 @@
-"""The statistics every comparison in docs/experiments.md uses, in one place
+"""The statistics every comparison in docs/experiments/README.md uses, in one place
 (tests/test_stats.py checks them against hand-computed values).
 
     wilson(k, n)             95 % Wilson score interval of a success rate k / n

@@ -810,13 +810,13 @@ def bay_choice(alphas=(0.0, 0.1675, 0.5)) -> str:
 
 def pocket_choice(alphas=(0.0, 0.1675, 0.5)) -> str:
     """`pocket`: agent 0 under the pocket going right, agent 1 just right of it going left;
-    neither is on its goal (docs/experiments.md §8.6)."""
+    neither is on its goal (docs/experiments/pocket.md)."""
     return corridor_choice("pocket", [(1, 5), (1, 6)], [(1, 10), (1, 0)], 3, alphas)
 
 
 def door_choice(alphas=(0.0, 0.1675, 0.5)) -> str:
     """`door`: agent 0 in the door going to the right room, agent 1 just right of it going
-    to the left room; giving way is agent 0 stepping back left (docs/experiments.md §8.7)."""
+    to the left room; giving way is agent 0 stepping back left (docs/experiments/door.md)."""
     return corridor_choice("door", [(2, 4), (2, 5)], [(2, 8), (2, 0)], 3, alphas, aside=3)
 
 

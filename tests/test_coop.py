@@ -97,7 +97,7 @@ def test_optimal_q_of_one_agent_by_hand():
 
 
 def test_stalls_of_the_stored_first_rung_policy(capsys):
-    """docs/experiments.md §8.1 quotes these lines of `small_iql stalls`."""
+    """docs/experiments/first_rung.md quotes these lines of `small_iql stalls`."""
     small_iql.stalls(small_iql.RESULTS / "policies" / "act16-lr-long_s0.pt")
     out = capsys.readouterr().out
     assert "greedy (the test protocol): 76% solved" in out
@@ -107,9 +107,9 @@ def test_stalls_of_the_stored_first_rung_policy(capsys):
 
 
 def test_compare_pairs_the_stored_first_rung_seeds(capsys):
-    """docs/experiments.md §8.1's discount, replay-ratio, n-step, width and exploration
+    """docs/experiments/first_rung.md's discount, replay-ratio, n-step, width and exploration
     comparisons: the stored logs give their numbers. Each row: the pair, its seeds, where
-    its interval lies against 0 (above, below, or across), and the line §8.1 quotes."""
+    its interval lies against 0 (above, below, or across), and the line first_rung.md quotes."""
     for a, b, seeds, side, line in (
             ("act16-lr-long", "act16-lr-gamma95-long", 6, None,
              "+9.2 points over 6 seeds, 95 % interval +3.8 to +14.6"),
@@ -305,7 +305,7 @@ def test_the_pocket_study_counts_the_agent_with_slack(tmp_path, monkeypatch, cap
 
 
 def test_pocket_one_step_shows_the_standoff_costs_both():
-    """lessons.pocket_choice (notebook 04 part 6, docs/experiments.md §8.6): under plain
+    """lessons.pocket_choice (notebook 04 part 6, docs/experiments/pocket.md): under plain
     rewards staying and stepping aside cost agent 0 the same; Eq. 5 tilts it by alpha x 0.005."""
     import sys
     from experiments.runner import ROOT
@@ -318,7 +318,7 @@ def test_pocket_one_step_shows_the_standoff_costs_both():
 
 
 def test_door_one_step_is_pocket_s_with_a_step_back(monkeypatch):
-    """lessons.door_choice (docs/experiments.md §8.7): agent 0 in the door gives way by
+    """lessons.door_choice (docs/experiments/door.md): agent 0 in the door gives way by
     stepping back left; under plain rewards that costs it what blocking costs, and `door`
     runs the recipe on door's files alone."""
     import sys
@@ -363,7 +363,7 @@ def test_a_bay_seed_leaves_its_result_and_policy_in_a_fresh_folder(tmp_path, mon
 
 
 def test_the_mixture_comparison_runs_the_stated_budget(monkeypatch):
-    """coop.run trains on the whole mixture for coop.MIXTURE's 6000 updates (§8.3, stated
+    """coop.run trains on the whole mixture for coop.MIXTURE's 6000 updates (mixture.md, stated
     after the seventh pilot): its flags come after RECIPE's 1500, so they are the ones used."""
     seen = []
 
@@ -383,7 +383,7 @@ def test_the_mixture_comparison_runs_the_stated_budget(monkeypatch):
 
 
 def test_exploring_success_reads_the_early_rows_only(tmp_path, monkeypatch):
-    """coop.exploring_success (docs/experiments.md §8.7): the mean of the log's `success`
+    """coop.exploring_success (docs/experiments/door.md): the mean of the log's `success`
     rows up to update 200, rows where no episode ended (nan) left out."""
     monkeypatch.setattr(coop, "RESULTS", tmp_path)
     (tmp_path / "door" / "logs").mkdir(parents=True)
@@ -398,7 +398,7 @@ def test_exploring_success_reads_the_early_rows_only(tmp_path, monkeypatch):
 def test_the_mixture_table_pairs_seeds_and_says_when_it_is_read(tmp_path, monkeypatch, capsys):
     """coop.table on the stored seed 0 of none and max0.1675, each copied as a second seed
     with one test episode of max0.1675 flipped to solved: per-seed rows in coop.csv, the
-    paired difference in coop_paired.csv, and the note that §8.3 reads it at ten seeds."""
+    paired difference in coop_paired.csv, and the note that mixture.md reads it at ten seeds."""
     import json
     import shutil
     monkeypatch.setattr(coop, "RESULTS", tmp_path / "coop")
@@ -499,7 +499,7 @@ def test_the_mixture_table_reads_the_primary_pair_at_ten_and_checks_fresh_runs(
     # seed k < 9 solves k more of bay's n episodes (k / n / 7 on the seven-map mean), seed 9 none
     assert line.startswith(f"primary comparison (max0.1675 - none, seeds 0,1,2,3,4,5,6,7,8,9): "
                            f"{100 * (base + sum(range(9)) / 10 / n / 7):+.1f} points")
-    assert line.endswith("**CoRS helps** (§8.3's rule)")   # every difference >= the stored one > 0
+    assert line.endswith("**CoRS helps** (mixture.md's rule)")   # every difference >= the stored one > 0
 
 
 def test_in_train_counts_grid_starts_and_goals_together():
@@ -510,7 +510,7 @@ def test_in_train_counts_grid_starts_and_goals_together():
 
 
 def test_stored_fresh_results_give_section_8_1s_numbers():
-    """docs/experiments.md §8.1: the last policies on the 500 fresh instances (seed 4242)."""
+    """docs/experiments/first_rung.md: the last policies on the 500 fresh instances (seed 4242)."""
     import csv
     with open(small_iql.ROOT / "results" / "small_iql_fresh.csv") as f:
         rows = [r for r in csv.DictReader(f) if r["instance_seed"] == "4242"]
@@ -525,7 +525,7 @@ def test_stored_fresh_results_give_section_8_1s_numbers():
 
 
 def test_stored_confirmation_meets_the_first_rung_by_its_stated_rule():
-    """docs/experiments.md §8.1's confirmation: wide-h256 seeds 6-11 on the 500 instances of
+    """docs/experiments/first_rung.md's confirmation: wide-h256 seeds 6-11 on the 500 instances of
     seed 5151, at least five of six last policies at 95 % or more (stated before the runs)."""
     import csv
     with open(small_iql.ROOT / "results" / "small_iql_fresh.csv") as f:

@@ -180,22 +180,22 @@ def test_04_prints_the_benchmark_references(outputs):
     assert "| average0.1675 | mean_success | 10 | -0.011 | [-0.046, +0.024] | 0.498 |" in text
     assert "| average0.5 | mean_success | 10 | -0.089 | [-0.164, -0.013] | 0.027 |" in text
     # the bay study's ten paired seeds (results/coop/bay/): Eq. 5 at alpha 0.5 against none
-    assert "| max0.5 | 10 | +77.0 | [+54.8, +99.3] | 0.002 |" in text
-    assert "| max0.1675 | 10 | +11.1 | [-4.9, +27.2] | 0.250 |" in text       # the paper's alpha
-    assert "| average0.5 | 10 | +8.8 | [-12.4, +29.9] | 0.375 |" in text      # Eq. 2
+    assert "| max0.5 | none | 10 | +77.0 | [+54.8, +99.3] | 0.002 |" in text
+    assert "| max0.1675 | none | 10 | +11.1 | [-4.9, +27.2] | 0.250 |" in text       # the paper's alpha
+    assert "| average0.5 | none | 10 | +8.8 | [-12.4, +29.9] | 0.375 |" in text      # Eq. 2
     # pocket (results/coop/pocket/): blocking costs both under plain rewards, yet Eq. 5 helps
     assert ("| stay | wait | -0.075 | -0.075 | -0.075 | -0.0750 / -0.0750 | -0.0750 / -0.0750 | "
             "-0.0750 / -0.0750 |") in text                # bay's stand was +0.000
     assert ("| up | push left | -0.075 | -0.070 | -0.070 | -0.0750 / -0.0750 | -0.0742 / -0.0742 | "
             "-0.0725 / -0.0725 |") in text                # pocket's table: only it has this row
-    assert "| max0.5 | 10 | +57.0 | [+25.5, +88.4] | 0.008 |" in text
-    assert "| max0.1675 | 10 | +29.3 | [+0.6, +58.1] | 0.047 |" in text       # the paper's alpha
-    assert "| average0.5 | 10 | +11.2 | [-21.6, +44.0] | 0.500 |" in text
+    assert "| max0.5 | none | 10 | +57.0 | [+25.5, +88.4] | 0.008 |" in text
+    assert "| max0.1675 | none | 10 | +29.3 | [+0.6, +58.1] | 0.047 |" in text       # the paper's alpha
+    assert "| average0.5 | none | 10 | +11.2 | [-21.6, +44.0] | 0.500 |" in text
     # door (results/coop/door/): plain rewards already learn it; the term changes nothing
     assert "| left | push left | -0.075 | -0.070 | -0.070 |" in text      # door's table
     assert ("| left | wait | -0.075 | -0.075 | -0.070 | -0.0750 / -0.0750 | -0.0750 / -0.0742 | "
             "-0.0750 / -0.0725 |") in text
-    assert "| max0.5 | 10 | -0.5 | [-3.4, +2.4] | 0.758 |" in text
+    assert "| max0.5 | none | 10 | -0.5 | [-3.4, +2.4] | 0.758 |" in text
     # the bay episode: the pilot's plain-reward arm blocks, its Eq. 5 arm gives way like PIBT
     assert "α = 0 (none): not solved; agent 0 enters the bay: no" in text
     assert "α = 0.5 (Eq. 5): solved in 9 steps; agent 0 enters the bay: yes, at t = 3" in text

@@ -25,7 +25,7 @@ def test_wilson_refuses_impossible_counts():
 
 
 @pytest.mark.parametrize("b, c, p", [
-    (2, 10, 2 * (1 + 12 + 66) / 2 ** 12),   # 0.0386: the 4-agent, seed-0 pair of experiments §4
+    (2, 10, 2 * (1 + 12 + 66) / 2 ** 12),   # 0.0386: the 4-agent, seed-0 pair of docs/experiments/cors_vs_dhc.md
     (10, 2, 2 * (1 + 12 + 66) / 2 ** 12),   # two-sided: symmetric
     (0, 6, 2 / 2 ** 6),
     (5, 5, 1.0),                             # the tail sum exceeds 1/2: capped at 1
