@@ -48,16 +48,19 @@ def paired(a: dict, b: dict) -> dict:
                 only_a=only_a, both=int((ka & kb).sum()), mcnemar_p=mcnemar_exact(only_b, only_a))
 
 
-T_975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306,
-         9: 2.262, 10: 2.228, 11: 2.201, 12: 2.179, 13: 2.160, 14: 2.145, 15: 2.131, 16: 2.120,
-         17: 2.110, 18: 2.101, 19: 2.093, 20: 2.086, 25: 2.060, 30: 2.042}
-"""Student's t, 97.5 % quantile, by degrees of freedom (tables)"""
+T_975 = {1: 12.706205, 2: 4.302653, 3: 3.182446, 4: 2.776445, 5: 2.570582, 6: 2.446912,
+         7: 2.364624, 8: 2.306004, 9: 2.262157, 10: 2.228139, 11: 2.200985, 12: 2.178813,
+         13: 2.160369, 14: 2.144787, 15: 2.131450, 16: 2.119905, 17: 2.109816, 18: 2.100922,
+         19: 2.093024, 20: 2.085963, 21: 2.079614, 22: 2.073873, 23: 2.068658, 24: 2.063899,
+         25: 2.059539, 26: 2.055529, 27: 2.051831, 28: 2.048407, 29: 2.045230, 30: 2.042272}
+"""Student's t, 97.5 % quantile, by degrees of freedom, to six decimals (tests/test_stats.py
+integrates the density to check every row)"""
 
 
 def t_975(df: int) -> float:
     if df < 1:
         raise ValueError(f"need at least 1 degree of freedom, got {df}")
-    return T_975[max(d for d in T_975 if d <= df)]   # between rows or past 30: the wider one
+    return T_975[min(df, 30)]                  # past 30: the wider 30's
 
 
 def paired_seeds(a, b) -> dict:

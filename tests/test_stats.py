@@ -2,6 +2,7 @@
 best-seed rule of the CoRS-DHC experiment, against values computed by hand."""
 import csv
 
+import numpy as np
 import pytest
 
 from experiments import cors_vs_dhc, stats
@@ -69,12 +70,12 @@ def test_best_seed_is_the_best_last_validation_over_the_multi_agent_settings(tmp
 
 
 def test_paired_seeds_by_hand():
-    # differences 1, 2, 3: mean 2, sd 1, half 4.303 / sqrt(3); only the all-plus and
+    # differences 1, 2, 3: mean 2, sd 1, half 4.302653 / sqrt(3); only the all-plus and
     # all-minus sign patterns reach |mean| 2: p = 2 / 8
     got = stats.paired_seeds([0, 0, 0], [1, 2, 3])
     assert got["mean_diff"] == pytest.approx(2)
-    assert got["ci_low"] == pytest.approx(2 - 4.303 / 3 ** 0.5)
-    assert got["ci_high"] == pytest.approx(2 + 4.303 / 3 ** 0.5)
+    assert got["ci_low"] == pytest.approx(2 - 4.302653 / 3 ** 0.5)
+    assert got["ci_high"] == pytest.approx(2 + 4.302653 / 3 ** 0.5)
     assert got["p"] == pytest.approx(0.25)
     same = stats.paired_seeds([0.5, 0.7], [0.5, 0.7])
     assert same["mean_diff"] == 0 and same["p"] == 1.0
@@ -85,3 +86,12 @@ def test_paired_seeds_refuses_unpaired():
         stats.paired_seeds([1, 2, 3], [1, 2])
     with pytest.raises(ValueError, match="equal-length"):
         stats.paired_seeds([1], [2])
+
+
+def test_t_quantiles_are_the_integrated_density_to_six_decimals():
+    import math
+    for df, t in stats.T_975.items():
+        xs = np.linspace(0, t, 200_001)
+        density = math.exp(math.lgamma((df + 1) / 2) - math.lgamma(df / 2)) / math.sqrt(df * math.pi)
+        cdf = 0.5 + np.trapezoid(density * (1 + xs ** 2 / df) ** (-(df + 1) / 2), xs)
+        assert abs(cdf - 0.975) < 2e-7 * max(1, t), df
