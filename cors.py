@@ -82,7 +82,7 @@ def _pair_rewards(env: GridEnv, i, j, actions_i) -> np.ndarray:
     slot = j_slot[:, None, None]
     acts = np.stack((np.where(slot, a_i, a_j), np.where(slot, a_j, a_i)), axis=-1)
     nxt, collided = _resolve(env.obstacles, pos.reshape(-1, 2, 2), acts.reshape(-1, 2),
-                             env.conflict == "dhc")
+                             env.conflict)
     nxt = nxt.reshape(P, M, NUM_ACTIONS, 2, 2)[np.arange(P), :, :, j_slot]     # (P, M, 5, 2)
     collided = collided.reshape(P, M, NUM_ACTIONS, 2)[np.arange(P), :, :, j_slot]
     now = np.broadcast_to(env.positions[j][:, None, None], nxt.shape)
@@ -159,7 +159,7 @@ def exact_term(env: GridEnv, actions) -> np.ndarray:
     for i in range(n):
         joint = np.insert(others, i, actions[i], axis=1)             # (J, n)
         pos = np.broadcast_to(env.positions, (len(joint), n, 2))
-        nxt, collided = _resolve(env.obstacles, pos, joint, env.conflict == "dhc")
+        nxt, collided = _resolve(env.obstacles, pos, joint, env.conflict)
         r = step_rewards(env.rewards, env.dist, pos, nxt, joint, collided, env.goals)
         term[i] = np.delete(r, i, axis=1).mean(1).max()
     return term
@@ -232,7 +232,7 @@ def term_spread(env: GridEnv, agent: int, action: int, samples: int = 64, *,
     if term == "max":
         return _max_neighbour(env, joint.T, 2 if radius is None else radius)[agent]
     pos = np.broadcast_to(env.positions, (samples, n, 2))
-    nxt, collided = _resolve(env.obstacles, pos, joint, env.conflict == "dhc")
+    nxt, collided = _resolve(env.obstacles, pos, joint, env.conflict)
     r = step_rewards(env.rewards, env.dist, pos, nxt, joint, collided, env.goals)
     r[(nxt == env.goals).all((-1, -2))] = env.rewards.finish
     return average_term(r, env.positions, radius)[:, agent]
@@ -272,7 +272,7 @@ def theorem1_tables(env: GridEnv, alpha: float, gamma: float = 0.99, tol: float 
     joint = np.stack(np.meshgrid(np.arange(A), np.arange(A), indexing="ij"), -1).reshape(-1, 2)
     pos = np.repeat(states, A * A, axis=0)                              # (Z*25, 2, 2)
     acts = np.tile(joint, (Z, 1))                                        # (Z*25, 2)
-    nxt, collided = _resolve(env.obstacles, pos, acts, env.conflict == "dhc")
+    nxt, collided = _resolve(env.obstacles, pos, acts, env.conflict)
     r = step_rewards(env.rewards, env.dist, pos, nxt, acts, collided, env.goals)  # (Z*25, 2)
     done = (nxt == env.goals).all((-1, -2))
     paid = np.where(done[:, None], env.rewards.finish, r)

@@ -176,11 +176,13 @@ def step_positions(obstacles, positions, actions, conflict: str = "paper"):
     single = pos.ndim == 2
     if single:
         pos, acts = pos[None], acts[None]
-    nxt, collided = _resolve(grid, pos, acts, conflict == "dhc")
+    nxt, collided = _resolve(grid, pos, acts, conflict)
     return (nxt[0], collided[0]) if single else (nxt, collided)
 
 
-def _resolve(grid: np.ndarray, pos: np.ndarray, acts: np.ndarray, lowest_wins: bool):
+def _resolve(grid: np.ndarray, pos: np.ndarray, acts: np.ndarray, conflict: str):
+    """step_positions' rule on B joint steps at once; `conflict` a name of CONFLICT_RULES."""
+    lowest_wins = conflict == "dhc"
     H, W = grid.shape
     B, n = acts.shape
     if B * n == 0:
@@ -400,7 +402,7 @@ class GridEnv:
             raise RuntimeError("the episode is over; call reset() first")
         actions = _as_actions(actions, (self.num_agents,))
         nxt, collided = _resolve(self.obstacles, self.positions[None], actions[None],
-                                 self.conflict == "dhc")
+                                 self.conflict)
         nxt, collided = nxt[0], collided[0]
         rewards = step_rewards(self.rewards, self.dist, self.positions, nxt, actions,
                                collided, self.goals)
@@ -499,7 +501,7 @@ def save_instances(path, maps, starts, goals) -> None:
 
 
 def _replace(path, write):
-    """write(open file) into PATH.tmp.SUFFIX, then rename it over PATH (model.replace_atomic
+    """write(open file) into PATH.tmp.SUFFIX, then rename it over PATH (run_folder.replace_atomic
     is the project's writer; env.py, first in the chain, keeps this small one)."""
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp" + path.suffix)

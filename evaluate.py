@@ -20,9 +20,7 @@ validation sets train.py scores its policy on (`Validation`) and the run log
 (`Log` writes log.csv while training; `read_log`, `plot_log` read it).
 """
 import argparse
-import csv
 import dataclasses
-import io
 import json
 import math
 import os
@@ -37,8 +35,9 @@ from tqdm import tqdm
 
 import env
 import planners
-from model import (PRECISIONS, Network, check_output, comm_neighbours, load_policy, one_line,
-                   quiet_broken_pipe, replace_atomic, write_csv_atomic, write_text_atomic)
+from model import PRECISIONS, Network, comm_neighbours, load_policy
+from run_folder import (check_output, one_line, quiet_broken_pipe, read_log, replace_atomic,
+                        validation_agents, validation_label, write_text_atomic)
 
 ROOT = Path(__file__).resolve().parent
 DEFAULT_CHECKPOINT = ROOT / "checkpoints" / "cpu_max.pt"
@@ -263,90 +262,6 @@ class Validation:
         return row
 
 
-def validation_agents(names) -> list:
-    """The keys of the val<key>_success columns among `names`: agent counts
-    (ints), or the names of --val-files instance files."""
-    keys = [k[3:-8] for k in names if k.startswith("val") and k.endswith("_success")]
-    return [int(k) if k.isdigit() else k for k in keys]
-
-
-def validation_label(key) -> str:
-    """How a validation curve is called: '4 agents', or its instance file's name."""
-    return f"{key} agents" if isinstance(key, int) else str(key)
-
-
-# ============================================================== the run log (log.csv)
-
-COLUMNS = ["update", "env_steps", "agent_steps", "episodes", "wall_s", "updates_per_s",
-           "env_steps_per_s", "loss", "prior_loss", "q", "lr", "success", "raw_return",
-           "shaped_return", "episode_len", "settings", "largest", "setting_success", "val_s"]
-"""`success` and the returns are the exploring actors' episodes on curriculum
-settings; the validation columns (val<n>_success, val<n>_steps) follow these."""
-
-
-class Log:
-    """One aligned line per interval on stdout, the same row in log.csv."""
-
-    WIDTHS = dict(update=7, env_steps=9, agent_steps=10, episodes=8, wall_s=7, updates_per_s=6,
-                  env_steps_per_s=7, loss=8, prior_loss=7, q=7, lr=7, success=7, raw_return=8,
-                  shaped_return=8, episode_len=6, settings=4, largest=7)
-    LABELS = dict(agent_steps="ag_steps", updates_per_s="upd/s", env_steps_per_s="steps/s",
-                  success="act_suc", raw_return="raw_ret", shaped_return="shp_ret",
-                  episode_len="ep_len", settings="sets", prior_loss="prior")
-
-    def __init__(self, path: Path, columns: list, write_header: bool):
-        self.path, self.columns, self.printed = path, columns, False
-        if write_header:
-            write_csv_atomic(path, None, [columns])
-
-    def write(self, row: dict, echo=print):
-        with open(self.path, "a", newline="") as f:
-            csv.writer(f).writerow([row.get(k, "") for k in self.columns])
-        if not self.printed:
-            echo(" ".join(self.LABELS.get(k, k).rjust(w) for k, w in self.WIDTHS.items())
-                 + "  actors' success per setting (agents x size: last episodes)")
-            self.printed = True
-        fmt = lambda v: (f"{v:.3g}" if abs(v) < 1000 else f"{v:.0f}") if isinstance(v, float) \
-            else str(v)  # noqa: E731
-        echo(" ".join(fmt(row[k]).rjust(w) for k, w in self.WIDTHS.items()) + "  "
-             + row["setting_success"])
-        val = validation_agents(k for k in self.columns if k in row)
-        if val:
-            echo(" " * 8 + "validation, greedy policy: " + "  ".join(
-                f"{validation_label(n)} {row[f'val{n}_success']:.2f} "
-                f"({row[f'val{n}_steps']:.0f} steps)"
-                for n in val) + f"  [{row['val_s']:.0f} s]")
-
-
-def trim_log(path: Path, updates: int):
-    """Keep the rows of log.csv up to `updates` (a resumed run logs the rest
-    again), dropping a row torn by a kill mid-write."""
-    text = path.read_text() if path.is_file() else ""
-    rows = list(csv.reader(io.StringIO(text)))
-    if rows and not text.endswith("\n"):
-        rows.pop()
-    header = rows[0] if rows else COLUMNS
-    keep = [r for r in rows[1:] if len(r) == len(header) and r[0].isdigit()
-            and int(r[0]) <= updates]
-    write_csv_atomic(path, None, [header] + keep)
-
-
-def read_log(path) -> dict:
-    """log.csv as {column: np.ndarray}: numbers as floats (nan where a row
-    has none, e.g. validation between two evaluations), text as strings."""
-    with open(path) as f:
-        reader = csv.DictReader(f)
-        rows, names = list(reader), reader.fieldnames or []
-    out = {}
-    for k in names:
-        vals = [r[k] for r in rows]
-        try:
-            out[k] = np.array([v if v != "" else "nan" for v in vals], dtype=float)
-        except ValueError:
-            out[k] = np.array(vals)
-    return out
-
-
 def plot_log(path, out_png=None):
     """The run's curves from its log.csv: losses; the validation success
     (greedy policy, fixed instances) against updates and against wall time,
@@ -548,7 +463,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--precision", choices=PRECISIONS, default="auto",
                    help="the encoder's arithmetic: auto (bf16 only where this CPU or GPU runs it "
                         "natively), float32 or bf16; a policy file does not choose it [auto]")
-    p.add_argument("--threads", type=threads, default=1,
+    p.add_argument("--threads", type=at_least(1), default=1,
                    help="torch threads; 1 is fastest on a 2-core machine, busy or idle "
                         "(benchmarks/eval_threads.py) [1]")
     p.add_argument("--json", help="write the results here")

@@ -18,16 +18,10 @@ unpickler and `load_policy` rebuilds the network from one.
 """
 from __future__ import annotations
 
-import collections
-import contextlib
-import csv
 import dataclasses
-import io
 import os
 import pickle
 import re
-import shutil
-import sys
 import warnings
 from pathlib import Path
 
@@ -37,6 +31,7 @@ from torch import nn
 from torch.nn import functional as F
 
 import cors
+from run_folder import one_line
 
 NUM_ACTIONS = 5
 
@@ -253,244 +248,6 @@ def policy_state(net: Network, config: dict, counters: dict) -> dict:
             "model": net.state_dict(), "config": config, "counters": counters}
 
 
-def check_output(path, inputs=(), what: str = "") -> Path:
-    """PATH when a file may be written there: refused are a folder (or a name
-    ending in /), a missing folder, something not a regular file, and one of
-    `inputs` (the command's own input files). `what` names the flag."""
-    text = str(path)
-    path = Path(path)
-    name = f"{what} {text}" if what else text
-    if not text or text.endswith(("/", os.sep)) or path.is_dir():
-        raise ValueError(f"{name}: is a folder, not a file name")
-    if not path.parent.is_dir():
-        raise ValueError(f"{name}: its folder {path.parent} does not exist")
-    for source in inputs:
-        if source and (Path(source).resolve() == path.resolve()
-                       or path.exists() and Path(source).exists()
-                       and os.path.samefile(source, path)):
-            raise ValueError(f"{name}: is one of this command's own inputs ({source}); "
-                             "choose another file name")
-    if path.exists() and not path.is_file():
-        raise ValueError(f"{name}: is not a regular file")
-    return path
-
-
-def replace_atomic(path, write, inputs=(), what: str = ""):
-    """The one way this project writes a file: `write(tmp)` fills a .tmp file
-    beside PATH (same suffix), which then replaces PATH; a kill or a failed
-    write leaves the previous file intact and no .tmp behind. PATH is first
-    checked by check_output."""
-    path = check_output(path, inputs, what)
-    tmp = path.with_name(path.name + ".tmp" + path.suffix)
-    try:
-        write(tmp)
-        with open(tmp, "rb+") as f:
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except Exception as err:
-        with contextlib.suppress(OSError):
-            tmp.unlink(missing_ok=True)
-        if isinstance(err, (OSError, RuntimeError, ValueError, TypeError)):
-            raise OSError(f"cannot write {path} ({one_line(err)}); "
-                          "the previous file there, if any, is unchanged") from err
-        raise
-
-
-def save_atomic(obj, path: Path):
-    """torch.save through replace_atomic."""
-    replace_atomic(path, lambda tmp: torch.save(obj, tmp))
-
-
-def write_text_atomic(path, text: str, inputs=(), what: str = ""):
-    """A text file (JSON, CSV) through replace_atomic."""
-    replace_atomic(path, lambda tmp: Path(tmp).write_text(text), inputs, what)
-
-
-def write_csv_atomic(path, fieldnames, rows, inputs=(), what: str = ""):
-    """A CSV of dict rows (or of lists, for fieldnames=None) through replace_atomic."""
-    text = io.StringIO()
-    if fieldnames is None:
-        csv.writer(text).writerows(rows)
-    else:
-        w = csv.DictWriter(text, fieldnames=list(fieldnames))
-        w.writeheader()
-        w.writerows(rows)
-    write_text_atomic(path, text.getvalue(), inputs, what)
-
-
-def copy_atomic(source, path):
-    """A copy of `source` through replace_atomic."""
-    replace_atomic(path, lambda tmp: shutil.copyfile(source, tmp), [source])
-
-
-def quiet_broken_pipe():
-    """stdout closed by its reader (`| head`): end quietly with exit 1 (stdout pointed at
-    /dev/null first, so the interpreter's last flush raises nothing)."""
-    os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-    sys.exit(1)
-
-
-def one_line(err: Exception, limit: int = 240) -> str:
-    text = " ".join(str(err).split()) or type(err).__name__
-    return text if len(text) <= limit else text[:limit - 3] + "..."
-
-
-# ------------------------------------------------------------ run folders
-
-RUN_FILES = ("config.json", "log.csv", "checkpoint.pt", "policy.pt")
-
-RUN_MARK = ".cors-run"
-"""the file every run folder this project makes holds (train.py's and clear_run_dir's): a
-folder without it is never emptied"""
-
-
-def check_new_run_dir(out, echo=print) -> None:
-    """Refuse a folder that holds a run or anything of one (training there
-    would overwrite it), except a run killed before its first checkpoint
-    (config.json, perhaps log.csv, no checkpoint.pt or policy.pt): nothing
-    of it can be resumed, so it is started afresh, saying so."""
-    if out is None:
-        return
-    if not str(out) or Path(out).exists() and not Path(out).is_dir():
-        raise ValueError(f"--out {str(out)!r} must name a folder")
-    out = Path(out)
-    found = [name for name in RUN_FILES if (out / name).exists()]
-    resumable = {"checkpoint.pt", "policy.pt"} & set(found)
-    if found and (out / "config.json").is_file() and not resumable:
-        echo(f"{out}: a run stopped before its first checkpoint ({', '.join(found)}, no "
-             "checkpoint.pt): starting it afresh")
-    elif found:
-        raise ValueError(f"{out} already holds a run ({', '.join(found)}); continue it with "
-                         f"--resume {out}, or choose another --out")
-
-
-def _lock_holder(lock: Path):
-    """The live process id a RUN/.lock names; None when its process is gone.
-    A lock that names no process id is refused with a line saying so."""
-    try:
-        text = lock.read_text().strip()
-    except FileNotFoundError:
-        return None
-    except OSError as err:
-        raise ValueError(f"{lock} cannot be read ({one_line(err)}); remove it if no run uses "
-                         f"{lock.parent}") from None
-    if not re.fullmatch(r"[1-9][0-9]{0,9}", text):
-        raise ValueError(f"{lock} does not hold a process id (it holds {text[:40]!r}); remove "
-                         f"it if no run uses {lock.parent}")
-    try:
-        os.kill(int(text), 0)
-    except ProcessLookupError:
-        return None
-    except (OverflowError, ValueError):
-        return None
-    except PermissionError:
-        pass                                    # alive, someone else's
-    return int(text)
-
-
-_HELD: set = set()       # run folders this process has locked
-
-
-@contextlib.contextmanager
-def run_lock(out):
-    """RUN/.lock holding this process's id, created atomically with its content
-    and removed at the end: a second process on the same run folder is
-    refused (one lock for every run folder: train.train, its command line and
-    the experiments that replace folders all take it). A lock left by a process
-    that no longer exists is taken over; a lock this process already holds is
-    entered again (a caller that holds it around train.train). Creates the folder, and
-    removes it again when it is left empty (a refused run). None: no lock."""
-    if out is None:
-        yield
-        return
-    created = not Path(out).exists()
-    Path(out).mkdir(parents=True, exist_ok=True)
-    lock = Path(out) / ".lock"
-    mine = str(os.getpid())
-    key = Path(out).resolve()
-    if key in _HELD:
-        yield
-        return
-    staged = Path(out) / f".lock.{mine}.tmp"
-    staged.write_text(mine)
-    try:
-        for _ in range(2):
-            try:
-                os.link(staged, lock)               # fails if a lock exists: no empty window
-                break
-            except FileExistsError:
-                holder = _lock_holder(lock)
-                if holder is None:
-                    lock.unlink(missing_ok=True)    # its process is gone: stale
-                    continue
-                raise ValueError(f"{out} is in use by another process ({holder}, its "
-                                 f"{lock.name}); wait for it to end, or remove {lock} if it "
-                                 "has") from None
-        else:
-            raise ValueError(f"cannot lock {out}")
-    finally:
-        staged.unlink(missing_ok=True)
-    _HELD.add(key)
-    try:
-        yield
-    finally:
-        _HELD.discard(key)
-        lock.unlink(missing_ok=True)
-        if created and Path(out).is_dir() and all(p.name == RUN_MARK for p in Path(out).iterdir()):
-            (Path(out) / RUN_MARK).unlink(missing_ok=True)       # a refused run leaves nothing
-            Path(out).rmdir()
-
-
-def clear_run_dir(out):
-    """Empty the run folder `out` for a new run, under its lock: a folder a live
-    process holds is refused, never touched, and so is a non-empty folder without
-    RUN_MARK (not made by this project). Leaves the folder in place, empty but for
-    its mark (train.py marks the folders it makes); a folder not there stays so."""
-    out = Path(out)
-    if out.is_symlink() or out.exists() and not out.is_dir():
-        raise ValueError(f"{out} is not a folder (a file or a link): refusing to empty it")
-    if out.is_dir() and not (out / RUN_MARK).is_file() \
-            and any(item.name != ".lock" for item in out.iterdir()):
-        raise ValueError(f"{out} was not made by this project (it has no {RUN_MARK} mark): "
-                         "refusing to empty it; move it away or choose another name")
-    with run_lock(out):
-        mark_run_dir(out)
-        for item in out.iterdir():
-            if item.name in (".lock", RUN_MARK):
-                continue
-            if item.is_dir() and not item.is_symlink():
-                shutil.rmtree(item)
-            else:
-                item.unlink()
-
-
-def mark_run_dir(out) -> None:
-    """Leave RUN_MARK in the run folder `out` (made by this project: clear_run_dir may empty it)."""
-    mark = Path(out) / RUN_MARK
-    if not mark.is_file():
-        mark.write_text("a run folder of the CoRS repository (model.RUN_MARK)\n")
-
-
-def remove_stale_temporaries(folder):
-    """*.tmp.* files that a write killed before its rename left in `folder`."""
-    for item in Path(folder).glob("*.tmp*"):
-        if item.is_file() and not item.name.startswith(".lock"):
-            with contextlib.suppress(OSError):
-                item.unlink()
-
-
-def reschedule(sched, lr: float, milestones: list):
-    """A resumed MultiStepLR with other milestones (a run extended by
-    --updates): the new ones, and the learning rate they give at its step."""
-    if sorted(sched.milestones.elements()) == sorted(milestones):
-        return                                           # an exact resume: untouched
-    sched.milestones = collections.Counter(milestones)
-    passed = sum(m <= sched.last_epoch for m in milestones)
-    for group in sched.optimizer.param_groups:
-        group["lr"] = lr * sched.gamma ** passed
-    sched._last_lr = [group["lr"] for group in sched.optimizer.param_groups]
-
-
 # Sizes above these refuse with a line instead of a MemoryError or a crash.
 LIMITS = dict(threads=4 * (os.cpu_count() or 1), channels=1024, hidden=4096, batch_size=16384,
               val_size=1024, max_size=1024, start_size=1024, val_instances=10_000, num_envs=4096,
@@ -653,7 +410,7 @@ def load_checkpoint(path, expect_format: str | None = CHECKPOINT_FORMAT) -> dict
 
 
 def check_run_config(path, config: dict):
-    """The few config entries evaluate.py reads (train.Config.check does the rest)."""
+    """The few config entries evaluate.py reads (config.Config.check does the rest)."""
     term, alpha = config.get("term", "max"), config.get("alpha", 0.0)
     if term not in cors.TERMS:
         raise ValueError(f"{path}: its config's term must be one of {cors.TERMS}, got {term!r}")
@@ -664,7 +421,7 @@ def check_run_config(path, config: dict):
 
 def load_policy(path, device="cpu", check_config=None, precision: str = "auto") -> tuple:
     """(Network in eval mode, the training config it was saved with, a dict)
-    from policy.pt or checkpoint.pt; train.Config.from_dict makes it a Config.
+    from policy.pt or checkpoint.pt; config.Config.from_dict makes it a Config.
     The encoder runs at `precision` (resolve_precision), whatever the file was trained at.
     Its config is checked by `check_config(config)` when given (train passes
     Config.from_dict(...).check), else by check_run_config."""

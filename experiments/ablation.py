@@ -16,7 +16,7 @@ import sys
 import numpy as np
 
 import evaluate
-import model
+import run_folder
 import train
 from experiments.runner import ROOT, cli, train_run
 
@@ -66,8 +66,8 @@ def run(name: str):
 
 def summary(name: str) -> dict:
     lever, value, flags = RUNS[name]
-    log = evaluate.read_log(RESULTS / f"{name}.csv")
-    vals = sorted(evaluate.validation_agents(log))
+    log = run_folder.read_log(RESULTS / f"{name}.csv")
+    vals = sorted(run_folder.validation_agents(log))
     evaluated = np.flatnonzero(np.isfinite(log[f"val{vals[0]}_success"]))
     last, half = evaluated[-1], evaluated[(len(evaluated) - 1) // 2]
     row = dict(run=name, lever=lever, value=value, flags=" ".join(flags),
@@ -95,7 +95,7 @@ def table():
     rows = [summary(n) for n in RUNS if (RESULTS / f"{n}.csv").is_file()]
     if not rows:
         sys.exit("no ablation run yet: python -m experiments.ablation run base")
-    model.write_csv_atomic(ROOT / "results" / "ablation.csv", rows[0], rows)
+    run_folder.write_csv_atomic(ROOT / "results" / "ablation.csv", rows[0], rows)
     vals = [k[4:] for k in rows[0] if k.startswith("end_") and not k.startswith("end_steps")]
     head = " / ".join(vals)
     print(f"| run | lever | value | success at update {rows[0]['half_update']} ({head} agents) "

@@ -39,6 +39,7 @@ import cors
 import env
 import evaluate
 import model
+import run_folder
 from experiments import coop_maps, stats
 from experiments.runner import (ROOT, SMALL_MAP_PRECISION, claim, cli, plain_name, provenance,
                                small_map_policy, split_seeds, take_option, train_run,
@@ -129,7 +130,7 @@ def references(split: str = "test") -> dict:
         out[name] = row
     path = RESULTS / f"references_{split}.json"
     path.parent.mkdir(parents=True, exist_ok=True)
-    model.write_text_atomic(path, json.dumps(out))
+    run_folder.write_text_atomic(path, json.dumps(out))
     return out
 
 
@@ -146,8 +147,8 @@ def run(arm: str, seed: int):
     result = dict(arm=arm, seed=seed, flags=flags, cpu=model.cpu_description(),
                   precision=SMALL_MAP_PRECISION, test=play(small_map_policy(out / "policy.pt"), split="test"))
     (RESULTS / "policies").mkdir(parents=True, exist_ok=True)
-    model.write_text_atomic(RESULTS / f"{arm}_s{seed}.json", json.dumps(result))
-    model.copy_atomic(out / "policy.pt", RESULTS / "policies" / f"{arm}_s{seed}.pt")
+    run_folder.write_text_atomic(RESULTS / f"{arm}_s{seed}.json", json.dumps(result))
+    run_folder.copy_atomic(out / "policy.pt", RESULTS / "policies" / f"{arm}_s{seed}.pt")
 
 
 def replay(arm: str, seed: int) -> dict:
@@ -202,8 +203,8 @@ def run_study(name: str, arm: str, seed: int):
     result = dict(arm=arm, seed=seed, flags=flags, **where,
                   test=play(net, split="test", names=(name,)))
     (RESULTS / name / "policies").mkdir(parents=True, exist_ok=True)
-    model.write_text_atomic(RESULTS / name / f"{arm}_s{seed}.json", json.dumps(result))
-    model.copy_atomic(out / "policy.pt", RESULTS / name / "policies" / f"{arm}_s{seed}.pt")
+    run_folder.write_text_atomic(RESULTS / name / f"{arm}_s{seed}.json", json.dumps(result))
+    run_folder.copy_atomic(out / "policy.pt", RESULTS / name / "policies" / f"{arm}_s{seed}.pt")
 
 
 def run_bay(arm: str, seed: int):
@@ -228,7 +229,7 @@ def study_fresh(name: str, arm: str, seed: int, instances_seed: int = 4):
     result = dict(arm=arm, seed=seed, instances_seed=instances_seed,
                   in_train=in_train(name, maps, starts, goals),
                   fresh=play(net, seed=instances_seed, names=(name,)))
-    model.write_text_atomic(RESULTS / name / f"{arm}_s{seed}_fresh.json", json.dumps(result))
+    run_folder.write_text_atomic(RESULTS / name / f"{arm}_s{seed}_fresh.json", json.dumps(result))
 
 
 def bay_fresh(arm: str, seed: int, instances_seed: int = 4):
@@ -277,7 +278,7 @@ def study_table(name: str) -> dict:
     if not rows:
         sys.exit(f"no {name} seed has finished: python -m experiments.coop {name} none max0.5 "
                  "--seeds 0")
-    model.write_csv_atomic(RESULTS.parent / f"coop_{name}.csv", rows[0], rows)
+    run_folder.write_csv_atomic(RESULTS.parent / f"coop_{name}.csv", rows[0], rows)
     maps, starts, goals = env.load_instances(coop_maps.split_path("test", name))
     counts = {k: sum(w == k for w in should) for k in (0, 1, None)}
     print(f"{name}, test split ({len(starts)} instances, {in_train(name, maps, starts, goals)} of them "
@@ -324,7 +325,7 @@ def study_table(name: str) -> dict:
     if not paired:
         (RESULTS.parent / f"coop_{name}_paired.csv").unlink(missing_ok=True)   # none stale
     else:
-        model.write_csv_atomic(RESULTS.parent / f"coop_{name}_paired.csv", paired[0], paired)
+        run_folder.write_csv_atomic(RESULTS.parent / f"coop_{name}_paired.csv", paired[0], paired)
         print("\npaired over seeds, arm - against (95 % t interval, exact sign-flip p)\n")
         print("| arm | against | seeds | difference | 95 % interval | p |")
         print("|---|---|---|---|---|---|")
@@ -356,7 +357,7 @@ def fresh(arm: str, seed: int, instances_seed: int = 4):
                        for name in coop_maps.NAMES}
     result = dict(arm=arm, seed=seed, instances_seed=instances_seed, in_train=in_train_by_map,
                   fresh=play(net, seed=instances_seed))
-    model.write_text_atomic(RESULTS / f"{arm}_s{seed}_fresh.json", json.dumps(result))
+    run_folder.write_text_atomic(RESULTS / f"{arm}_s{seed}_fresh.json", json.dumps(result))
 
 
 def finished(folder=None, arms=MIXTURE_ARMS) -> dict:
@@ -391,8 +392,8 @@ def per_seed(result: dict, refs: dict, part: str = "test") -> dict:
 def updates_to(arm: str, seed: int, threshold: float = THRESHOLD, logs=None):
     """(updates, minutes) at the first validation where the mean success over the maps
     reaches `threshold`; (None, None) if never. `logs`: the folder (results/coop/logs/)."""
-    log = evaluate.read_log((RESULTS / "logs" if logs is None else logs) / f"{arm}_s{seed}.csv")
-    keys = [k for k in evaluate.validation_agents(log)]
+    log = run_folder.read_log((RESULTS / "logs" if logs is None else logs) / f"{arm}_s{seed}.csv")
+    keys = [k for k in run_folder.validation_agents(log)]
     mean = np.mean([log[f"val{k}_success"] for k in keys], axis=0)
     hit = np.flatnonzero(np.isfinite(mean) & (mean >= threshold))
     if not len(hit):
@@ -402,14 +403,14 @@ def updates_to(arm: str, seed: int, threshold: float = THRESHOLD, logs=None):
 
 def run_minutes(arm: str, seed: int) -> float:
     """The wall-clock minutes of one comparison run, from its validation log's last row."""
-    return float(evaluate.read_log(RESULTS / "logs" / f"{arm}_s{seed}.csv")["wall_s"][-1] / 60)
+    return float(run_folder.read_log(RESULTS / "logs" / f"{arm}_s{seed}.csv")["wall_s"][-1] / 60)
 
 
 def exploring_success(name: str, arm: str, seed: int, upto: int = 200) -> float:
     """The exploring actors' success early in one study run: the mean of its log's `success`
     column (episodes solved among those ended in each 25-update row) up to update `upto`,
     rows without an ended episode left out; nan if there are none."""
-    log = evaluate.read_log(RESULTS / name / "logs" / f"{arm}_s{seed}.csv")
+    log = run_folder.read_log(RESULTS / name / "logs" / f"{arm}_s{seed}.csv")
     rows = (log["update"] <= upto) & np.isfinite(log["success"])
     return float(log["success"][rows].mean()) if rows.any() else float("nan")
 
@@ -501,9 +502,9 @@ def table():
                     p = stats.paired_seeds([numbers["none"][s][key] for s in common],
                                            [by_seed[s][key] for s in common])
                     paired.append(dict(arm=arm, against="none", measure=key, **p))
-    model.write_csv_atomic(RESULTS.parent / "coop.csv", rows[0], rows)
+    run_folder.write_csv_atomic(RESULTS.parent / "coop.csv", rows[0], rows)
     if paired:
-        model.write_csv_atomic(RESULTS.parent / "coop_paired.csv", paired[0], paired)
+        run_folder.write_csv_atomic(RESULTS.parent / "coop_paired.csv", paired[0], paired)
     names = coop_maps.NAMES
     print("success on the test split, mean over seeds ± 95 % t interval (seeds)\n")
     print("| arm | seeds | " + " | ".join(names) + " | mean |")

@@ -25,10 +25,11 @@ import torch
 import cors
 import evaluate
 import model
+import run_folder
 import train
 from experiments.runner import ROOT, cli, plain_name, train_run
 from experiments.stats import paired, wilson
-from model import copy_atomic, write_csv_atomic
+from run_folder import copy_atomic, write_csv_atomic
 
 ARMS = {"none": ["--term", "none"],
         "max": ["--term", "max", "--alpha", "0.1675"],
@@ -63,7 +64,7 @@ def finished_runs() -> list:
     found = []
     for path in sorted(RESULTS.glob("*_s*_log.csv")):
         arm, seed = path.name[:-len("_log.csv")].rsplit("_s", 1)
-        log = evaluate.read_log(path)
+        log = run_folder.read_log(path)
         if len(log["update"]) and log["update"][-1] >= updates:
             found.append((arm, int(seed)))
     return found
@@ -71,8 +72,8 @@ def finished_runs() -> list:
 
 def validation_score(arm: str, seed: int) -> float:
     """Mean validation success over the multi-agent settings at the run's end."""
-    log = evaluate.read_log(RESULTS / f"{arm}_s{seed}_log.csv")
-    ns = [n for n in evaluate.validation_agents(log) if n > 1]
+    log = run_folder.read_log(RESULTS / f"{arm}_s{seed}_log.csv")
+    ns = [n for n in run_folder.validation_agents(log) if n > 1]
     return float(np.mean([log[f"val{n}_success"][-1] for n in ns]))
 
 

@@ -24,6 +24,7 @@ import env
 import evaluate
 import model
 import planners
+import run_folder
 import train
 from experiments.runner import ROOT, claim, cli, train_run
 
@@ -189,7 +190,7 @@ def evaluate_run(name: str):
     net = model.load_policy(policy)[0]
     result = dict(run=name, policy=str(Path(policy).relative_to(ROOT)), crowds=evaluation(net),
                   crowds_escape5=evaluation(net, escape=5))
-    model.write_text_atomic(RESULTS / f"{name}.json", json.dumps(result, indent=1))
+    run_folder.write_text_atomic(RESULTS / f"{name}.json", json.dumps(result, indent=1))
 
 
 def table():
@@ -200,7 +201,7 @@ def table():
             continue
         result = json.loads(path.read_text())
         crowds, escaped = result["crowds"], result.get("crowds_escape5")
-        log = evaluate.read_log(RESULTS / f"{name}.csv")
+        log = run_folder.read_log(RESULTS / f"{name}.csv")
         validated = np.flatnonzero(np.isfinite(log["val4_success"]))
         if not len(validated):
             print(f"{name}: its log has no validation row, left out", file=sys.stderr)
@@ -225,7 +226,7 @@ def table():
                             for k in ("success", "arrived")},
                          **{f"escape_{k}_{n}": escaped[n][k] for n in AGENTS
                             for k in ("success", "arrived")}))
-    model.write_csv_atomic(ROOT / "results" / "crowds.csv", rows[0], rows)
+    run_folder.write_csv_atomic(ROOT / "results" / "crowds.csv", rows[0], rows)
     print("| run | lever | value | updates | success 4 / 8 / 16 | 32 agents: success / arrived "
           "| 64 agents: success / arrived | with the escape: 32 | with the escape: 64 |")
     print("|---|---|---|---|---|---|---|---|---|")
@@ -246,7 +247,7 @@ def main(argv: list):
             d = diagnose(name)
             print_diagnosis(d)
             RESULTS.mkdir(parents=True, exist_ok=True)
-            model.write_text_atomic(RESULTS / f"diagnose_{Path(name).stem}.json",
+            run_folder.write_text_atomic(RESULTS / f"diagnose_{Path(name).stem}.json",
                                     json.dumps(d, indent=1))
     elif argv[0] == "list":
         for name, (lever, value, flags) in RUNS.items():

@@ -18,7 +18,7 @@ import torch
 
 import env
 import evaluate
-import model
+import run_folder
 from experiments.runner import RESULTS, cli
 
 PLAYERS = {  # name: (policy, run_envs keywords)
@@ -58,7 +58,7 @@ def run():
                 print(f"{key}: {100 * r['success']:.1f} % / {r['average_steps']:.1f} / "
                       f"{100 * r['arrived']:.1f} %  ({r['seconds_per_instance']:.2f} s each)",
                       flush=True)
-                model.write_text_atomic(OUT, json.dumps(out, indent=1))
+                run_folder.write_text_atomic(OUT, json.dumps(out, indent=1))
 
 
 def table():

@@ -27,6 +27,7 @@ from tqdm import tqdm
 import cors
 import evaluate
 import model
+import run_folder
 import train
 from experiments.runner import ROOT, claim, cli
 
@@ -189,22 +190,22 @@ def twins(alpha: float, seed: int, updates: int = UPDATES, progress: bool = Fals
     out = train_twins(cfg, WARM_START, terms=("average", "max"), progress=progress)
     RESULTS.mkdir(parents=True, exist_ok=True)
     log = out["log"]
-    model.write_csv_atomic(path, None, [list(log)] + list(zip(*(log[k].tolist() for k in log))))
+    run_folder.write_csv_atomic(path, None, [list(log)] + list(zip(*(log[k].tolist() for k in log))))
     return out
 
 
 def own(alpha: float, term: str, seed: int, updates: int = UPDATES):
     out = ROOT / "runs" / "fig4" / f"own_{term}_a{alpha:g}_s{seed}"
     claim(RESULTS / f"own_{term}_a{alpha:g}_s{seed}.csv")
-    model.clear_run_dir(out)               # under its lock: never a live run's folder
+    run_folder.clear_run_dir(out)               # under its lock: never a live run's folder
     train.train(config(alpha, seed, updates, term=term), out, progress=False, echo=lambda s: None)
     RESULTS.mkdir(parents=True, exist_ok=True)
-    model.copy_atomic(out / "log.csv", RESULTS / f"own_{term}_a{alpha:g}_s{seed}.csv")
+    run_folder.copy_atomic(out / "log.csv", RESULTS / f"own_{term}_a{alpha:g}_s{seed}.csv")
 
 
 def read(path) -> dict:
     """A results/fig4 CSV as {column: array}."""
-    return evaluate.read_log(path)
+    return run_folder.read_log(path)
 
 
 def main(argv: list):

@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import model
+import run_folder
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "results"
@@ -59,7 +60,7 @@ def write_result(path, text: str) -> None:
         raise ValueError(f"{_shown(path)} is already there with other content: a command "
                          "replaces a result only when told to, add --overwrite")
     path.parent.mkdir(parents=True, exist_ok=True)
-    model.write_text_atomic(path, text)
+    run_folder.write_text_atomic(path, text)
 
 
 def provenance(precision: str = SMALL_MAP_PRECISION) -> dict:
@@ -93,7 +94,7 @@ def train_run(flags: list, out: Path, log_copy: Path, claims=()) -> Path:
     anything is touched. Returns the run folder."""
     out, log_copy = Path(out), Path(log_copy)
     claim(log_copy, *claims)
-    model.clear_run_dir(out)
+    run_folder.clear_run_dir(out)
     cmd = [sys.executable, str(ROOT / "train.py"), *map(str, flags), "--out", str(out),
            "--no-progress"]
     print(" ".join(cmd[1:]), flush=True)
@@ -103,7 +104,7 @@ def train_run(flags: list, out: Path, log_copy: Path, claims=()) -> Path:
         last = done.stderr.strip().splitlines()[-1:] or ["(nothing on stderr)"]
         raise RuntimeError(f"train.py for {out} exited {done.returncode}: {last[0]}")
     log_copy.parent.mkdir(parents=True, exist_ok=True)
-    model.replace_atomic(log_copy, lambda tmp: shutil.copyfile(out / "log.csv", tmp))
+    run_folder.replace_atomic(log_copy, lambda tmp: shutil.copyfile(out / "log.csv", tmp))
     return out
 
 
@@ -119,11 +120,11 @@ def cli(main):
     except KeyboardInterrupt:
         sys.exit("interrupted")
     except BrokenPipeError:
-        model.quiet_broken_pipe()
+        run_folder.quiet_broken_pipe()
     except Exception as err:              # noqa: BLE001 -- every failure is one line
         if os.environ.get("CORS_TRACEBACK"):
             raise
-        sys.exit(f"error: {model.one_line(err)} (CORS_TRACEBACK=1 shows where)")
+        sys.exit(f"error: {run_folder.one_line(err)} (CORS_TRACEBACK=1 shows where)")
 
 
 def env_switch(name: str, default: bool = False) -> bool:

@@ -32,6 +32,7 @@ import torch
 import env
 import evaluate
 import model
+import run_folder
 from experiments import stats
 from experiments.runner import (ROOT, SMALL_MAP_PRECISION, cli, small_map_policy, split_seeds,
                                take_option, train_run)
@@ -151,8 +152,8 @@ def run(name: str, seed: int):
 
 def summary(name: str, seed: int) -> dict:
     lever, value, flags = RUNS[name]
-    log = evaluate.read_log(RESULTS / f"{name}_s{seed}.csv")
-    n = sorted(evaluate.validation_agents(log))[0]
+    log = run_folder.read_log(RESULTS / f"{name}_s{seed}.csv")
+    n = sorted(run_folder.validation_agents(log))[0]
     evaluated = np.flatnonzero(np.isfinite(log[f"val{n}_success"]))
     success = log[f"val{n}_success"][evaluated]
     hit = np.flatnonzero(success >= THRESHOLD)
@@ -183,7 +184,7 @@ def table():
     rows = [summary(*key) for key in done()]
     if not rows:
         sys.exit("no run yet: python -m experiments.small_iql run base")
-    model.write_csv_atomic(ROOT / "results" / "small_iql.csv", rows[0], rows)
+    run_folder.write_csv_atomic(ROOT / "results" / "small_iql.csv", rows[0], rows)
     print(f"| run | seed | lever | value | first update at >= {THRESHOLD:.0%} (min) "
           f"| success at the end | validation curve (%, every N updates) | N |")
     print("|---|---|---|---|---|---|---|---|")
@@ -251,13 +252,13 @@ def merge_offline(rows: list) -> None:
     new = {key(r) for r in rows}
     with open(path) if path.is_file() else io.StringIO() as f:       # other rows stay
         old = [r for r in csv.DictReader(f) if key(r) not in new]
-    model.write_csv_atomic(path, rows[0], old + rows)
+    run_folder.write_csv_atomic(path, rows[0], old + rows)
 
 
 def endpoint(name: str, seed: int, last: int = 5) -> float:
     """A run's mean greedy validation success over its last `last` validations (at 100-update
     spacing: updates 1600-2000 of a 2000-update run): steadier than one validation."""
-    log = evaluate.read_log(RESULTS / f"{name}_s{seed}.csv")
+    log = run_folder.read_log(RESULTS / f"{name}_s{seed}.csv")
     success = log["val1_success"][np.isfinite(log["val1_success"])]
     if len(success) < last:
         raise ValueError(f"{name} seed {seed} has {len(success)} validations, fewer than {last}")
@@ -304,7 +305,7 @@ def finished_policy(name: str, seed: int):
         raise FileNotFoundError(f"{log_path}: no log of that run (the run copies it there "
                                 f"when it ends)")
     state = model.load_checkpoint(path, expect_format=None)
-    log = evaluate.read_log(log_path)
+    log = run_folder.read_log(log_path)
     logged = (int(log["update"][-1]), int(log["agent_steps"][-1]))
     held = (state["config"].get("updates"), state.get("counters", {}).get("agent_steps"))
     if state["config"].get("seed") != seed or held != logged:
@@ -344,7 +345,7 @@ def fresh(name: str, seeds, instances: int = 500, seed: int = FRESH_SEED, max_st
     new = {key(r) for r in rows}
     with open(path) if path.is_file() else io.StringIO() as f:       # other rows stay
         old = [r for r in csv.DictReader(f) if key(r) not in new]
-    model.write_csv_atomic(path, rows[0], old + rows)
+    run_folder.write_csv_atomic(path, rows[0], old + rows)
     return rows
 
 

@@ -30,6 +30,7 @@ import numpy as np
 import evaluate
 from experiments.runner import cli
 import model
+import run_folder
 import train
 
 FIELDS = ["iteration", "alpha", "u", "J_alpha", "J_alpha_u", "dJ_dalpha", "next_alpha",
@@ -119,12 +120,12 @@ def main(argv=None):
     try:
         if Path(args.out).exists():
             raise ValueError(f"--out {args.out} exists; choose a new folder")
-        model.check_output(args.csv, [args.init], "--csv")     # before an hour of fine-tuning
+        run_folder.check_output(args.csv, [args.init], "--csv")     # before an hour of fine-tuning
         rows = tune(args.init, args.alpha, args.iterations, args.updates, args.eps, args.step,
                     args.max_move, args.tol, args.seed, args.out, args.workers)
     except (ValueError, OSError) as err:
         sys.exit(f"error: {err}")
-    model.write_csv_atomic(args.csv, FIELDS, rows, [args.init], "--csv")
+    run_folder.write_csv_atomic(args.csv, FIELDS, rows, [args.init], "--csv")
     print(f"{args.csv}: alpha {rows[0]['alpha']} -> {rows[-1]['next_alpha']} "
           f"in {len(rows)} iterations")
 

@@ -30,6 +30,7 @@ from matplotlib.ticker import MaxNLocator, NullLocator  # noqa: E402
 
 import cors                            # noqa: E402
 import env                             # noqa: E402
+import run_folder                      # noqa: E402
 
 S, U, D, L, R = range(5)               # env.ACTIONS order
 NAMES = list(env.ACTIONS)
@@ -728,7 +729,6 @@ def gridlock_gif(out, runs: dict, window=GRIDLOCK["window"], until: int = 40, ho
     from matplotlib.animation import FuncAnimation, PillowWriter
     from matplotlib.figure import Figure
 
-    import model
     fig = Figure(figsize=(4.2 * len(runs), 4.5), layout="constrained")
     axes = fig.subplots(1, len(runs))
     fig.supxlabel(KEY, fontsize=8)
@@ -743,7 +743,7 @@ def gridlock_gif(out, runs: dict, window=GRIDLOCK["window"], until: int = 40, ho
                      f"columns {c0}-{c1 - 1}", fontsize=10)
         return list(axes)
 
-    model.replace_atomic(out, lambda tmp: FuncAnimation(fig, draw, frames=frames).save(
+    run_folder.replace_atomic(out, lambda tmp: FuncAnimation(fig, draw, frames=frames).save(
         tmp, writer=PillowWriter(fps=fps), dpi=100), what="gif")
 
 
@@ -880,13 +880,12 @@ def ladder_figure(names=("base", "act64", "act16", "act16-lr-4000", "target10", 
                          "act16-lr-gamma95-long", "wide-gamma95-long")):
     """Greedy validation success of the first rung's runs (results/small_iql/NAME_s0.csv),
     one agent on 10x10, against updates and against minutes."""
-    import evaluate
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 3.8))
     for name in names:
         path = ROOT / "results" / "small_iql" / f"{name}_s0.csv"
         if not path.is_file():
             continue
-        log = evaluate.read_log(path)
+        log = run_folder.read_log(path)
         has = np.isfinite(log["val1_success"])
         a.plot(log["update"][has], 100 * log["val1_success"][has], "o-", ms=3, label=name)
         b.plot(log["wall_s"][has] / 60, 100 * log["val1_success"][has], "o-", ms=3, label=name)
@@ -925,13 +924,13 @@ def main(argv=None):
         logs = [fig4.read(p) for p in sorted(fig4.RESULTS.glob("twins_fresh_a0.5_s*.csv"))]
         fig = twin_figure(logs, "Twin learners on one data stream, fresh weights, alpha = 0.5",
                           fig4.SETTING["target_every"], success=False, decision=True)
-        model.replace_atomic(figures / "loss_comparison.png",
+        run_folder.replace_atomic(figures / "loss_comparison.png",
                              lambda tmp: fig.savefig(tmp, format="png", dpi=100, bbox_inches="tight"))
         print(figures / "loss_comparison.png")
     if "results" in which:
         paper = json.loads((ROOT / "results" / "paper_tables.json").read_text())["sizes"]
         fig = results_figure(40, our_results(40), paper)
-        model.replace_atomic(figures / "cors_vs_dhc_40x40.png",
+        run_folder.replace_atomic(figures / "cors_vs_dhc_40x40.png",
                              lambda tmp: fig.savefig(tmp, format="png", dpi=100, bbox_inches="tight"))
         print(figures / "cors_vs_dhc_40x40.png")
     if "gif" in which:

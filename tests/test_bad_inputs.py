@@ -12,10 +12,12 @@ import numpy as np
 import pytest
 import torch
 
+import config
 import cors as C
 import env as E
 import evaluate
 import model
+import run_folder
 import train as T
 
 GRID = np.zeros((4, 4), bool)
@@ -92,7 +94,7 @@ def test_shaped_env_copies_and_pickles():
 
 def test_every_numeric_config_field_has_a_rule():
     unruled = [f.name for f in dataclasses.fields(T.Config)
-               if f.type in (int, float, tuple) and f.metadata["rule"] is T.ANY]
+               if f.type in (int, float, tuple) and f.metadata["rule"] is config.ANY]
     assert unruled == []
 
 
@@ -228,7 +230,7 @@ def test_resume_drops_a_torn_log_row(files, tmp_path):
     with open(run / "log.csv", "a") as f:
         f.write("4,51")                                     # killed mid-row
     T.resume(run, updates=3, progress=False, echo=lambda s: None)
-    assert evaluate.read_log(run / "log.csv")["update"].tolist() == [2, 3]
+    assert run_folder.read_log(run / "log.csv")["update"].tolist() == [2, 3]
 
 
 @pytest.mark.parametrize("error", [RuntimeError("PytorchStreamWriter failed writing file"),
@@ -243,7 +245,7 @@ def test_failed_checkpoint_write(files, tmp_path, monkeypatch, capsys, error):
         raise error
     monkeypatch.setattr(T.torch, "save", fail)
     with pytest.raises(OSError, match=f"cannot write {path}"):
-        model.save_atomic({"x": 1}, path)
+        run_folder.save_atomic({"x": 1}, path)
     assert path.read_bytes() == before and [p.name for p in tmp_path.iterdir()] == [path.name]
     line, _ = cli(T.main, ["--preset", "smoke", "--updates", "1", "--threads", "1", "--no-progress",
                         "--out", str(tmp_path / "new")], capsys)
@@ -430,7 +432,7 @@ def test_killed_before_first_checkpoint_starts_afresh(bad, tmp_path, capsys):
             "--no-progress", "--out", str(run)])
     assert "starting it afresh" in capsys.readouterr().out
     assert (run / "checkpoint.pt").is_file() and not (run / ".lock").exists()
-    assert evaluate.read_log(run / "log.csv")["update"].tolist() == [2]
+    assert run_folder.read_log(run / "log.csv")["update"].tolist() == [2]
 
 
 def test_refused_resume_keeps_config(bad):
@@ -470,12 +472,12 @@ def test_a_run_folder_in_use_is_refused(files, tmp_path):
     (run / ".lock").write_text(str(os.getpid()))          # a live process holds it
     with pytest.raises(ValueError, match="in use by another process"):
         T.resume(run, updates=3, progress=False, echo=lambda s: None)
-    assert evaluate.read_log(run / "log.csv")["update"].tolist() == [2]
+    assert run_folder.read_log(run / "log.csv")["update"].tolist() == [2]
     dead = subprocess.Popen(["true"])
     dead.wait()
     (run / ".lock").write_text(str(dead.pid))             # a stale lock: taken over
     T.resume(run, updates=3, progress=False, echo=lambda s: None)
-    assert evaluate.read_log(run / "log.csv")["update"].tolist() == [2, 3]
+    assert run_folder.read_log(run / "log.csv")["update"].tolist() == [2, 3]
     assert not (run / ".lock").exists()
 
 
@@ -491,16 +493,16 @@ def test_every_kind_of_lock_file(tmp_path):
                              (str(os.getpid()), "in use by another process")):
         (run / ".lock").write_text(content)
         with pytest.raises(ValueError, match=message):
-            with model.run_lock(run):
+            with run_folder.run_lock(run):
                 pass
         assert (run / ".lock").read_text() == content          # refused: left as it was
     (run / ".lock").unlink()
-    with model.run_lock(run):
-        with model.run_lock(run):                               # this process again: nested
+    with run_folder.run_lock(run):
+        with run_folder.run_lock(run):                               # this process again: nested
             assert (run / ".lock").read_text() == str(os.getpid())
         assert (run / ".lock").exists()
     assert sorted(p.name for p in run.iterdir()) == []          # released, nothing left
-    with model.run_lock(tmp_path / "new"):
+    with run_folder.run_lock(tmp_path / "new"):
         pass
     assert not (tmp_path / "new").exists()                      # created here, left empty
 
@@ -509,16 +511,16 @@ def test_experiments_never_clear_a_live_run(tmp_path):
     import os
     run = tmp_path / "run"
     run.mkdir()
-    model.mark_run_dir(run)                                     # a folder the project made
+    run_folder.mark_run_dir(run)                                     # a folder the project made
     (run / "log.csv").write_text("update\n1\n")
     (run / ".lock").write_text(str(os.getpid()))
     with pytest.raises(ValueError, match="in use by another process"):
-        model.clear_run_dir(run)
+        run_folder.clear_run_dir(run)
     assert (run / "log.csv").is_file()
     (run / ".lock").unlink()
     (run / "sub").mkdir()
-    model.clear_run_dir(run)
-    assert run.is_dir() and [p.name for p in run.iterdir()] == [model.RUN_MARK]
+    run_folder.clear_run_dir(run)
+    assert run.is_dir() and [p.name for p in run.iterdir()] == [run_folder.RUN_MARK]
 
 
 def test_a_folder_the_project_did_not_make_is_never_emptied(tmp_path):
@@ -526,17 +528,17 @@ def test_a_folder_the_project_did_not_make_is_never_emptied(tmp_path):
     foreign.mkdir()
     (foreign / "thesis.tex").write_text("years of work")
     with pytest.raises(ValueError, match="not made by this project"):
-        model.clear_run_dir(foreign)
+        run_folder.clear_run_dir(foreign)
     assert (foreign / "thesis.tex").read_text() == "years of work"
     (tmp_path / "link").symlink_to(foreign)
     with pytest.raises(ValueError, match="not a folder"):
-        model.clear_run_dir(tmp_path / "link")
-    model.clear_run_dir(tmp_path / "new")                       # nothing there: nothing made
+        run_folder.clear_run_dir(tmp_path / "link")
+    run_folder.clear_run_dir(tmp_path / "new")                       # nothing there: nothing made
     assert not (tmp_path / "new").exists()
     empty = tmp_path / "empty"
     empty.mkdir()
-    model.clear_run_dir(empty)                                  # nothing to lose: taken, marked
-    assert (empty / model.RUN_MARK).is_file()
+    run_folder.clear_run_dir(empty)                                  # nothing to lose: taken, marked
+    assert (empty / run_folder.RUN_MARK).is_file()
 
 
 def test_runs_without_out_never_share_a_folder(tmp_path, monkeypatch):

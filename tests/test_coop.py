@@ -7,6 +7,7 @@ import pytest
 
 import env as E
 import evaluate
+import run_folder
 from experiments import coop, coop_maps, small_iql
 
 
@@ -351,7 +352,7 @@ def test_a_bay_seed_leaves_its_result_and_policy_in_a_fresh_folder(tmp_path, mon
     def fake_train_run(flags, out, log, claims=()):
         out.mkdir(parents=True)
         net = T.initial_network(cfg, "cpu")
-        model.save_atomic(model.policy_state(net, dataclasses.asdict(cfg), {}), out / "policy.pt")
+        run_folder.save_atomic(model.policy_state(net, dataclasses.asdict(cfg), {}), out / "policy.pt")
         return out
 
     monkeypatch.setattr(coop, "train_run", fake_train_run)
@@ -562,7 +563,7 @@ def test_a_finished_result_is_replaced_only_when_told(monkeypatch, tmp_path, cap
     kept = tmp_path / "coop" / "pilots" / "bay6_none_s100.csv"
     kept.write_text("update,loss\n" + "".join(f"{k},0.1\n" for k in range(48)))
     started = []
-    monkeypatch.setattr(runner.model, "clear_run_dir", lambda out: started.append(out))
+    monkeypatch.setattr(runner.run_folder, "clear_run_dir", lambda out: started.append(out))
     with pytest.raises(ValueError, match="bay6_none_s100.csv is already there.*--overwrite"):
         coop.main(["pilot", "none", "--seeds", "100", "--name", "bay6"])
     assert started == [] and len(kept.read_text().splitlines()) == 49

@@ -13,6 +13,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))   # `python tests/test_docs.py`
 
+import config
 import evaluate
 import train as T
 from conftest import ROOT
@@ -193,9 +194,9 @@ def test_train_help_fits_a_screen_and_help_all_shows_every_flag(capsys):
     for f in dataclasses.fields(T.Config):
         assert "--" + f.name.replace("_", "-") in every, f.name
         assert f.metadata["doc"], f"--{f.name} has no help text"
-    for group in T.HELP_GROUPS:
+    for group in config.HELP_GROUPS:
         assert group + ":" in every
-    for name, module in T.SWITCH_USERS.items():
+    for name, module in config.SWITCH_USERS.items():
         assert (ROOT / module).is_file() and f"--{name.replace('_', '-')}" in \
             (ROOT / module).read_text(), f"{module} does not use --{name}"
 

@@ -13,6 +13,7 @@ import env as E
 import evaluate
 import model
 import planners
+import run_folder
 import train as T
 from conftest import ROOT, wait_for_state
 
@@ -30,7 +31,7 @@ def test_smoke_preset_runs_from_the_command_line(tmp_path):
     assert "done: 40 updates" in done.stdout
     for name in ("config.json", "log.csv", "curves.png", "checkpoint.pt", "policy.pt"):
         assert (out / name).is_file(), name
-    log = evaluate.read_log(out / "log.csv")
+    log = run_folder.read_log(out / "log.csv")
     assert log["update"].tolist() == [10, 20, 30, 40]
     assert np.isfinite(log["loss"]).all()
 
@@ -39,7 +40,7 @@ def test_same_seed_same_first_updates(tmp_path):
     a = T.train(tiny(), out=tmp_path / "a", progress=False, echo=lambda s: None)
     b = T.train(tiny(), out=tmp_path / "b", progress=False, echo=lambda s: None)
     c = T.train(tiny(seed=1), out=tmp_path / "c", progress=False, echo=lambda s: None)
-    la, lb, lc = (evaluate.read_log(r["out"] / "log.csv")["loss"] for r in (a, b, c))
+    la, lb, lc = (run_folder.read_log(r["out"] / "log.csv")["loss"] for r in (a, b, c))
     np.testing.assert_array_equal(la, lb)
     assert not np.array_equal(la, lc)
 
@@ -63,7 +64,7 @@ def test_resume_after_a_kill(tmp_path):
     assert done.returncode == 0, done.stderr
     assert f"resumed {out} at update {saved}" in done.stdout
     assert model.load_checkpoint(out / "checkpoint.pt")["learner"]["updates"] == saved + 10
-    updates = evaluate.read_log(out / "log.csv")["update"]
+    updates = run_folder.read_log(out / "log.csv")["update"]
     assert updates[-1] == saved + 10 and (np.diff(updates) > 0).all()
 
 
@@ -146,7 +147,7 @@ def test_ema_validates_and_saves_the_average_and_leaves_training_alone(tmp_path)
                     progress=False, echo=lambda s: None)["out"]
     averaged = T.train(dataclasses.replace(cfg, updates=3), out=tmp_path / "averaged",
                        progress=False, echo=lambda s: None)["out"]
-    a, b = evaluate.read_log(plain / "log.csv"), evaluate.read_log(averaged / "log.csv")
+    a, b = run_folder.read_log(plain / "log.csv"), run_folder.read_log(averaged / "log.csv")
     for k in ("loss", "q", "episodes", "env_steps"):
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
     from_checkpoint, _ = model.load_policy(run / "checkpoint.pt")
@@ -315,7 +316,7 @@ def test_training_logs_a_validation_curve(tmp_path):
     cfg = tiny(updates=8, eval_every=4, val_agents=(1, 2), val_size=10, val_instances=3,
                prior="pibt")
     run = T.train(cfg, out=tmp_path / "run", progress=False, echo=lambda s: None)
-    log = evaluate.read_log(run["out"] / "log.csv")
+    log = run_folder.read_log(run["out"] / "log.csv")
     assert log["update"].tolist() == [2, 4, 6, 8]
     for n in (1, 2):
         ok = np.isfinite(log[f"val{n}_success"])
@@ -352,7 +353,7 @@ def test_kill_and_resume_reproduce_the_uninterrupted_run(tmp_path, monkeypatch, 
         T.train(cfg, out=tmp_path / "cut", progress=False, echo=lambda s: None)
     monkeypatch.setattr(T.Learner, "update", real_update)
     T.resume(tmp_path / "cut", progress=False, echo=lambda s: None)
-    a, b = evaluate.read_log(whole / "log.csv"), evaluate.read_log(tmp_path / "cut" / "log.csv")
+    a, b = run_folder.read_log(whole / "log.csv"), run_folder.read_log(tmp_path / "cut" / "log.csv")
     timing = {"wall_s", "updates_per_s", "env_steps_per_s", "val_s"}
     assert a.keys() == b.keys() and a["update"].tolist() == [2, 4, 6, 8]
     for k in sorted(set(a) - timing):
@@ -497,7 +498,7 @@ def test_acting_beside_the_learner_gives_the_same_run(tmp_path):
     cfg = tiny(updates=6, prior="pibt", demo_envs=1)
     runs = [T.train(dataclasses.replace(cfg, overlap=o), out=tmp_path / str(o), progress=False,
                     echo=lambda s: None)["out"] for o in (True, False)]
-    a, b = (evaluate.read_log(r / "log.csv") for r in runs)
+    a, b = (run_folder.read_log(r / "log.csv") for r in runs)
     for k in sorted(set(a) - {"wall_s", "updates_per_s", "env_steps_per_s", "val_s"}):
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
     wa, wb = (model.load_policy(r / "policy.pt")[0].state_dict() for r in runs)
@@ -542,8 +543,8 @@ def test_training_on_instance_files_is_paired_across_rewards(tmp_path):
     for term in ("none", "max"):
         cfg = tiny(term=term, **kw)
         run = T.train(cfg, out=tmp_path / term, progress=False, echo=lambda s: None)
-        log = evaluate.read_log(run["out"] / "log.csv")
-        assert sorted(evaluate.validation_agents(log)) == ["bay", "small"]
+        log = run_folder.read_log(run["out"] / "log.csv")
+        assert sorted(run_folder.validation_agents(log)) == ["bay", "small"]
         assert np.isfinite(log["valbay_success"][-1]) and np.isfinite(log["valsmall_steps"][-1])
         assert set(run["curriculum"]) == {(2, "bay"), (2, "small")}
         actors = T.Actors(cfg, T.Network(cfg.model_config()), T.Curriculum(cfg),
@@ -579,7 +580,7 @@ def test_validation_on_files_names_its_curves_by_file(tmp_path):
     E.save_instances(folder / "40x40_4agents.npz", *instances)      # a test set's kind of name
     val = evaluate.Validation(tiny(curriculum=False, val_files=str(folder), val_steps=16))
     assert list(val.sets) == ["40x40_4agents"] and val.envs["40x40_4agents"][0].max_steps == 16
-    assert evaluate.validation_agents(val.columns()) == ["40x40_4agents"]
+    assert run_folder.validation_agents(val.columns()) == ["40x40_4agents"]
     E.save_instances(folder / "12.npz", *instances)
     with pytest.raises(ValueError, match="'12' cannot name a log column"):
         evaluate.Validation(tiny(curriculum=False, val_files=str(folder)))
