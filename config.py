@@ -361,6 +361,17 @@ def parse_args(argv=None):
         if given:
             parser.error("--resume continues a run with its own config and folder; only --updates "
                          f"may change (got {', '.join('--' + k.replace('_', '-') for k in given)})")
+    for name in ("train_files", "val_files", "init"):
+        if overrides.get(name) == "":
+            parser.error(f"--{name.replace('_', '-')} '' names no file (an unset shell "
+                         "variable?); leave the flag out for its default")
+    if overrides.get("val_files"):
+        moot = [k for k in ("val_agents", "val_size", "val_instances", "val_seed")
+                if k in overrides]
+        if moot:
+            parser.error(f"--val-files {overrides['val_files']} fixes the validation "
+                         "instances; it does not go with "
+                         f"{', '.join('--' + k.replace('_', '-') for k in moot)}")
     if overrides.get("train_files"):
         moot = [k for k in FIXED_BY_TRAIN_FILES if k in overrides]
         if moot:

@@ -302,12 +302,30 @@ def readable_dpi(fig, ax, shape, pixels: int = 14) -> int:
     return max(80, math.ceil(pixels / cell))
 
 
+def crop_box(shape, traces, goals, margin: int = 2, least: int = 12) -> tuple:
+    """(r0, r1, c0, c1), inclusive: the rows and columns every trace's agents visit and their
+    goals, `margin` cells wider and at least `least` cells a side, inside the map: what a
+    readable animation of a large map draws."""
+    cells = np.concatenate([np.concatenate([np.reshape(p, (-1, 2)) for p in t]) for t in traces]
+                           + [np.reshape(goals, (-1, 2))])
+    box = []
+    for axis, size in enumerate(shape):
+        lo, hi = int(cells[:, axis].min()) - margin, int(cells[:, axis].max()) + margin
+        short = max(0, min(least, size) - (hi - lo + 1))
+        lo, hi = lo - short // 2, hi + short - short // 2
+        shift = max(0, -lo) - max(0, hi - (size - 1))
+        box += [max(0, lo + shift), min(size - 1, hi + shift)]
+    return tuple(box)
+
+
 def animate(obstacles, starts, goals, policies: dict, out, max_steps: int,
-            conflict: str = "paper", fps: int = 8, dpi: int | None = None) -> int:
+            conflict: str = "paper", fps: int = 8, dpi: int | None = None,
+            crop: bool = True) -> int:
     """A GIF (Pillow) of one instance under each policy side by side
     ({title: policy}), drawn by env.render; a panel whose episode ended holds
-    its last frame. `dpi`: by default at least 14 pixels a cell (80 dpi gave a
-    40x40 map 8). Returns the number of frames."""
+    its last frame. `crop`: only the rows and columns the agents use (`crop_box`), so
+    that a 40x40 map's agents stay readable. `dpi`: by default at least 14 pixels a
+    cell (80 dpi gave a 40x40 map 8). Returns the number of frames."""
     import types
     from matplotlib.animation import FuncAnimation, PillowWriter
     from matplotlib.figure import Figure
@@ -318,6 +336,9 @@ def animate(obstacles, starts, goals, policies: dict, out, max_steps: int,
         result = run_envs([grid_env], policy, record=True)
         runs.append((title, grid_env, [p[0] for p in result.positions], bool(result.solved[0])))
     frames = max(len(trace) for _, _, trace, _ in runs)
+    shape = np.shape(obstacles)
+    r0, r1, c0, c1 = (crop_box(shape, [trace for _, _, trace, _ in runs], goals) if crop
+                      else (0, shape[0] - 1, 0, shape[1] - 1))
     fig = Figure(figsize=(4.0 * len(runs), 4.3))
     fig.subplots_adjust(left=0.02, right=0.98, bottom=0.02, top=0.88, wspace=0.06)
     axes = fig.subplots(1, len(runs), squeeze=False)[0]
@@ -330,9 +351,11 @@ def animate(obstacles, starts, goals, policies: dict, out, max_steps: int,
                                           positions=trace[last], num_agents=grid_env.num_agents)
             end = (" solved" if solved else " unsolved") if last == len(trace) - 1 else ""
             env.render(state, ax, title=f"{title}\nt = {last}{end}")
+            ax.set_xlim(c0 - 0.5, c1 + 0.5)
+            ax.set_ylim(r1 + 0.5, r0 - 0.5)
         return list(axes)
 
-    dpi = readable_dpi(fig, axes[0], np.shape(obstacles)) if dpi is None else dpi
+    dpi = readable_dpi(fig, axes[0], (r1 - r0 + 1, c1 - c0 + 1)) if dpi is None else dpi
     FuncAnimation(fig, draw, frames=frames).save(out, writer=PillowWriter(fps=fps), dpi=dpi)
     return frames
 

@@ -189,8 +189,12 @@ def run_lock(out):
                 break
             except FileExistsError:
                 holder = _lock_holder(lock)
-                if holder is None:
-                    lock.unlink(missing_ok=True)    # its process is gone: stale
+                if holder is None:                  # its process is gone: stale
+                    with contextlib.suppress(OSError):
+                        gone = lock.read_text().strip()
+                        print(f"{lock}: its process {gone} is gone (killed?); taking the lock "
+                              "over", file=sys.stderr)
+                    lock.unlink(missing_ok=True)
                     continue
                 raise ValueError(f"{out} is in use by another process ({holder}, its "
                                  f"{lock.name}); wait for it to end, or remove {lock} if it "

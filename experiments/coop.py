@@ -10,6 +10,7 @@ the reward the only difference between the arms, paired by seed.
     python -m experiments.coop bay ARM [ARM ...] --seeds 0-9   # the bay study (bay alone)
     python -m experiments.coop bay-fresh ARM --seeds 0-2   # its policies on fresh bay instances
     python -m experiments.coop bay-table           # results/coop_bay.csv, coop_bay_paired.csv
+    python -m experiments.coop bay-dose            # the dose curve: coop_bay_dose.csv, docs/bay_dose.png
     python -m experiments.coop pocket ARM [ARM ...] --seeds 0-9   # the same on pocket alone;
         # pocket-fresh, pocket-table likewise (results/coop/pocket/, results/coop_pocket*.csv)
     python -m experiments.coop door ARM [ARM ...] --seeds 0-9     # the same on door alone;
@@ -41,9 +42,9 @@ import evaluate
 import model
 import run_folder
 from experiments import coop_maps, stats
-from experiments.runner import (ROOT, SMALL_MAP_PRECISION, claim, cli, plain_name, provenance,
-                               small_map_policy, split_seeds, take_option, train_run,
-                               write_result)
+from experiments.runner import (ROOT, SMALL_MAP_PRECISION, claim, cli, distinct, no_arguments,
+                               plain_name, provenance, small_map_policy, split_seeds,
+                               take_option, train_run, write_result)
 
 RESULTS = ROOT / "results" / "coop"
 STEPS = 64
@@ -339,6 +340,73 @@ def bay_table() -> dict:
     return study_table("bay")
 
 
+DOSE_SEEDS = range(5)
+"""the seeds every point of bay's dose curve has (docs/experiments/bay_dose.md)"""
+
+
+def dose_arm(alpha: float) -> str:
+    return "none" if alpha == 0 else f"max{alpha:g}"
+
+
+def bay_dose(figure=ROOT / "docs" / "bay_dose.png") -> list:
+    """Bay's dose curve (docs/experiments/bay_dose.md): test success per alpha over seeds
+    0-4, each point's mean and 95 % t interval clipped to [0, 100] %, the paired differences
+    its rule reads (alpha - 0, and 0.7 and 0.9 against 0.5). Writes results/coop_bay_dose.csv
+    and the figure; a point short of its five seeds is drawn hollow and not read."""
+    alphas = sorted({0.0, cors.PAPER_ALPHA, 0.5, *DOSE})
+    done = finished(RESULTS / "bay", [dose_arm(a) for a in alphas])
+    success = {a: {s: float(np.mean(done[dose_arm(a)][s]["test"]["bay"]["solved"]))
+                   for s in DOSE_SEEDS if s in done.get(dose_arm(a), {})} for a in alphas}
+    rows = [dict(alpha=a, arm=dose_arm(a), seed=s, success=v)
+            for a in alphas for s, v in success[a].items()]
+    if not rows:
+        sys.exit("no dose-curve seed yet: python -m experiments.coop bay max0.05 --seeds 0")
+    run_folder.write_csv_atomic(RESULTS.parent / "coop_bay_dose.csv", rows[0], rows)
+    complete = [a for a in alphas if len(success[a]) == len(DOSE_SEEDS)]
+    print(f"bay, test success per alpha over seeds {DOSE_SEEDS.start}-{DOSE_SEEDS.stop - 1} "
+          "(Eq. 5; alpha 0 is plain rewards)\n")
+    print("| alpha | seeds | success per seed | mean ± 95 % t (clipped to 0-100) |")
+    print("|---|---|---|---|")
+    points = []
+    for a in alphas:
+        v = [100 * success[a][s] for s in sorted(success[a])]
+        mean = float(np.mean(v)) if v else float("nan")
+        half = (stats.t_975(len(v) - 1) * float(np.std(v, ddof=1)) / np.sqrt(len(v))
+                if len(v) > 1 else float("nan"))
+        points.append((a, mean, max(0.0, mean - half), min(100.0, mean + half), v))
+        print(f"| {a:g} | {len(v)} | " + " ".join(f"{x:.1f}" for x in v) + f" | {mean:.1f} "
+              f"[{points[-1][2]:.1f}, {points[-1][3]:.1f}]" + ("" if a in complete
+                                                               else " (not read)") + " |")
+    print("\npaired over seeds 0-4 (95 % t interval, exact sign-flip p); read only where both "
+          "arms have their five seeds\n")
+    print("| arm | against | difference | 95 % interval | p |")
+    print("|---|---|---|---|---|")
+    pairs = [(a, 0.0) for a in alphas if a] + [(a, 0.5) for a in (0.7, 0.9)]
+    for a, b in pairs:
+        if a in complete and b in complete:
+            p = stats.paired_seeds([success[b][s] for s in DOSE_SEEDS],
+                                   [success[a][s] for s in DOSE_SEEDS])
+            print(f"| {dose_arm(a)} | {dose_arm(b)} | {100 * p['mean_diff']:+.1f} | "
+                  f"[{100 * p['ci_low']:+.1f}, {100 * p['ci_high']:+.1f}] | {p['p']:.3f} |")
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(6.4, 3.6))
+    for a, mean, low, high, v in points:
+        if not v:
+            continue
+        full = a in complete
+        ax.errorbar([a], [mean], yerr=[[mean - low], [high - mean]], fmt="o", color="C0",
+                    mfc="C0" if full else "white", capsize=4)
+        ax.scatter([a] * len(v), v, s=12, color="0.5", zorder=3)
+    ax.set(xlabel="α (Eq. 5)", ylabel="bay test success, %", ylim=(-5, 105),
+           title="bay: success against α, seeds 0-4 (interval: 95 % t, clipped to 0-100)")
+    run_folder.replace_atomic(figure, lambda tmp: fig.savefig(tmp, format="png", dpi=100,
+                                                              bbox_inches="tight"))
+    plt.close(fig)
+    return rows
+
+
 def pilot(arm: str, seed: int, name: str = "pilot", flags=()):
     """The recipe tried on `arm` (a seed outside the comparison's), validation log only."""
     train_run(RECIPE + ARMS[arm] + list(flags) + ["--seed", str(seed)],
@@ -588,9 +656,14 @@ def table():
 
 def main(argv: list):
     studies = [f"{m}{part}" for m in STUDIES for part in ("", "-fresh", "-table")]
+    if argv[:1] == ["bay-dose"]:
+        no_arguments(argv[1:], "bay-dose")
+        return bay_dose()
     if not argv or argv[0] not in ["references", "run", "fresh", "replay", "table", "pilot"] + studies:
         sys.exit(__doc__ + (f"\nunknown command {argv[0]!r}" if argv else ""))
     study, _, part = argv[0].partition("-") if argv[0] in studies else (None, "", "")
+    if argv[0] in ("references", "table") or part == "table":
+        no_arguments(argv[1:], argv[0])
     if argv[0] == "references":
         refs = references()
         for name, r in refs.items():
@@ -615,6 +688,7 @@ def main(argv: list):
             raise ValueError("--name NAME is for `pilot` only, and needs a value")
         name = plain_name(given)
     names, seeds = split_seeds(rest)
+    distinct(names)
     allowed = STUDIES[study] if study else ARMS if argv[0] == "pilot" else MIXTURE_ARMS
     unknown = [n for n in names if n not in allowed]
     if unknown or not names:

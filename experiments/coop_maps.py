@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 import env
-from experiments.runner import ROOT, cli
+from experiments.runner import ROOT, cli, no_arguments
 
 COOP_DIR = ROOT / "testsets" / "coop"
 SPLITS = {"train": (1, 500), "val": (2, 40), "test": (3, 200)}
@@ -244,6 +244,8 @@ def show():
 
 
 def main(argv: list):
+    if argv[:1] in (["write"], ["show"]):
+        no_arguments(argv[1:], argv[0])
     if argv[:1] == ["write"]:
         write()
     elif argv[:1] == ["show"]:

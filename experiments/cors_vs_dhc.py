@@ -27,7 +27,7 @@ import evaluate
 import model
 import run_folder
 import train
-from experiments.runner import ROOT, cli, plain_name, train_run
+from experiments.runner import ROOT, cli, distinct, no_arguments, plain_name, train_run
 from experiments.stats import paired, wilson
 from run_folder import copy_atomic, write_csv_atomic
 
@@ -210,6 +210,9 @@ def main(argv):
     if not argv or argv[0] not in ("run", "evaluate", "best", "compare", "shaping"):
         sys.exit(__doc__)
     cmd, rest = argv[0], argv[1:]
+    if cmd in ("best", "compare", "shaping"):
+        no_arguments(rest, cmd)
+    distinct(rest[1:] if cmd == "run" else rest, "seed" if cmd == "run" else "name")
     if cmd == "run":
         if len(rest) < 2 or rest[0] not in ARMS or not all(s.isdigit() for s in rest[1:]):
             sys.exit(f"usage: run ARM SEED [SEED ...], ARM one of {sorted(ARMS)}")

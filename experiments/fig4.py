@@ -29,7 +29,7 @@ import evaluate
 import model
 import run_folder
 import train
-from experiments.runner import ROOT, claim, cli
+from experiments.runner import ROOT, claim, cli, distinct
 
 RESULTS = ROOT / "results" / "fig4"
 WARM_START = ROOT / "checkpoints" / "cpu_max.pt"
@@ -210,6 +210,7 @@ def read(path) -> dict:
 
 def main(argv: list):
     args = argv
+    distinct(args[2:] if args[:1] != ["own"] else args[3:], "seed")
     if len(args) >= 3 and args[0] in ("twins", "twins-fresh"):
         for s in args[2:]:
             twins(float(args[1]), int(s), fresh=args[0] == "twins-fresh")

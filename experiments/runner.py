@@ -5,6 +5,7 @@ the folder."""
 import os
 import re
 import shutil
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -98,14 +99,37 @@ def train_run(flags: list, out: Path, log_copy: Path, claims=()) -> Path:
     cmd = [sys.executable, str(ROOT / "train.py"), *map(str, flags), "--out", str(out),
            "--no-progress"]
     print(" ".join(cmd[1:]), flush=True)
-    done = subprocess.run(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                          text=True)
-    if done.returncode:
-        last = done.stderr.strip().splitlines()[-1:] or ["(nothing on stderr)"]
-        raise RuntimeError(f"train.py for {out} exited {done.returncode}: {last[0]}")
+    child = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                             text=True, preexec_fn=_die_with_parent)
+    try:
+        _, err = child.communicate()
+    except BaseException:                 # Ctrl-C, SIGTERM (cli): the run stops with us
+        child.send_signal(signal.SIGINT)  # train.py's own Ctrl-C: its lock freed, files whole
+        try:
+            child.wait(timeout=180)
+        except subprocess.TimeoutExpired:
+            child.kill()
+        raise
+    if child.returncode:
+        last = err.strip().splitlines()[-1:] or ["(nothing on stderr)"]
+        raise RuntimeError(f"train.py for {out} exited {child.returncode}: {last[0]}")
     log_copy.parent.mkdir(parents=True, exist_ok=True)
     run_folder.replace_atomic(log_copy, lambda tmp: shutil.copyfile(out / "log.csv", tmp))
     return out
+
+
+def _die_with_parent():
+    """In the child, before train.py starts: Linux sends it SIGINT (train.py's Ctrl-C, which
+    frees its lock) when the experiment that started it dies, even by kill -9."""
+    try:
+        import ctypes
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGINT)   # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass                                                 # not Linux: the parent's handler
+
+
+def _terminated(signum, frame):
+    raise KeyboardInterrupt(f"signal {signum}")
 
 
 def cli(main):
@@ -113,6 +137,7 @@ def cli(main):
     stderr and a non-zero exit, never a traceback. `--overwrite` anywhere is taken out
     and sets OVERWRITE."""
     global OVERWRITE
+    signal.signal(signal.SIGTERM, _terminated)        # kill: as Ctrl-C, children stopped too
     argv = sys.argv[1:]
     OVERWRITE = "--overwrite" in argv
     try:
@@ -153,6 +178,20 @@ def seeds_arg(text: str) -> list:
     if not seeds or len(set(seeds)) < len(seeds) or min(seeds) < 0:
         raise ValueError(f"--seeds {text!r}: need distinct seeds >= 0, low-high with low <= high")
     return seeds
+
+
+def distinct(names: list, what: str = "arm") -> list:
+    """`names` if none is named twice (a repeated arm would train twice), else a refusal."""
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise ValueError(f"{what} {', '.join(twice)} named twice; name each once")
+    return names
+
+
+def no_arguments(argv: list, command: str) -> None:
+    """Refuse what follows a command that takes no argument (it would be ignored)."""
+    if argv:
+        raise ValueError(f"`{command}` takes no argument, got {' '.join(argv)!r}")
 
 
 def take_option(argv: list, flag: str) -> tuple:

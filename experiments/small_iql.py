@@ -34,7 +34,8 @@ import evaluate
 import model
 import run_folder
 from experiments import stats
-from experiments.runner import (ROOT, SMALL_MAP_PRECISION, cli, small_map_policy, split_seeds,
+from experiments.runner import (ROOT, SMALL_MAP_PRECISION, cli, distinct, no_arguments,
+                               small_map_policy, split_seeds,
                                take_option, train_run)
 
 RESULTS = ROOT / "results" / "small_iql"
@@ -480,17 +481,21 @@ def main(argv: list):
         if len(argv) < 2:
             sys.exit("usage: python -m experiments.small_iql offline RUN_DIR [LEARNER ...] "
                      f"(learners: {', '.join(OFFLINE)})")
+        distinct(argv[2:], "learner")
         unknown = [n for n in argv[2:] if n not in OFFLINE]
         if unknown:
             raise ValueError(f"unknown offline learners {unknown}; choose from {list(OFFLINE)}")
         return offline(argv[1], argv[2:] or list(OFFLINE))
     if not argv or argv[0] not in ("list", "run", "table"):
         sys.exit(__doc__ + (f"\nunknown command {argv[0]!r}" if argv else ""))
+    if argv[0] in ("list", "table"):
+        no_arguments(argv[1:], argv[0])
     if argv[0] == "list":
         for name, (lever, value, flags) in RUNS.items():
             print(f"{name:16} {lever:28} {value:28} {' '.join(flags)}")
     elif argv[0] == "run":
         names, seeds = split_seeds(argv[1:])
+        distinct(names, "run")
         unknown = [n for n in names if n not in RUNS]
         if unknown or not names:
             sys.exit(f"unknown or no run names {unknown}; see: python -m experiments.small_iql list")

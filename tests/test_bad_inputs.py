@@ -3,6 +3,7 @@ a silently wrong result; no file runs code when loaded (issue 11)."""
 import copy
 import dataclasses
 import io
+import os
 import pickle
 import re
 import shutil
@@ -642,3 +643,72 @@ def test_closed_stdout_and_ctrl_c_end_with_one_line(files, tmp_path):
     assert err.strip().splitlines() == [err.strip()]
     assert f"continue with: python train.py --resume {run}" in err
     assert not (run / ".lock").exists()
+
+
+@pytest.mark.parametrize("how", ["SIGTERM", "SIGKILL"])
+def test_a_killed_experiment_stops_its_train_py_and_frees_the_lock(tmp_path, how):
+    """issue 41: an experiment's train.py child dies with it (SIGTERM: runner.cli's handler;
+    kill -9: the child's death signal), ending as on Ctrl-C: its lock freed, no orphan."""
+    import signal
+    import subprocess
+    import sys
+    import time
+    from conftest import ROOT, wait_for_state
+    out, log = tmp_path / "run", tmp_path / "log.csv"
+    code = ("import sys; sys.argv = ['experiment']; from experiments import runner; "
+            "runner.cli(lambda argv: runner.train_run(['--preset', 'smoke', '--updates', "
+            f"'1000000'], {str(out)!r}, {str(log)!r}))")
+    proc = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+    wait_for_state(lambda: (out / "checkpoint.pt").exists(), proc, "its first checkpoint")
+    holder = int((out / ".lock").read_text())          # train.py's pid, not the experiment's
+    assert holder != proc.pid
+    proc.send_signal(getattr(signal, how))
+    proc.wait(timeout=240)
+    assert proc.returncode != 0
+    deadline = time.monotonic() + 240
+    while (out / ".lock").exists() and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not (out / ".lock").exists(), "train.py still holds its lock"
+    with pytest.raises(ProcessLookupError):
+        for _ in range(1200):                          # gone within a minute of its lock
+            os.kill(holder, 0)
+            time.sleep(0.05)
+    assert not log.exists()                            # an interrupted run's log is not a result
+
+
+@pytest.mark.parametrize("module, argv, message", [
+    ("coop", ["table", "extra"], "takes no argument"),
+    ("coop", ["references", "x"], "takes no argument"),
+    ("coop", ["bay-table", "none"], "takes no argument"),
+    ("coop", ["run", "none", "none", "--seeds", "0"], "named twice"),
+    ("coop", ["bay", "max0.5", "none", "max0.5"], "named twice"),
+    ("coop", ["run", "near0.5"], "unknown or no arms"),          # a one-map arm, not the mixture's
+    ("small_iql", ["table", "x"], "takes no argument"),
+    ("small_iql", ["run", "base", "base"], "named twice"),
+    ("ablation", ["list", "x"], "takes no argument"),
+    ("crowds", ["table", "x"], "takes no argument"),
+    ("cors_vs_dhc", ["compare", "x"], "takes no argument"),
+    ("coop_maps", ["show", "x"], "takes no argument"),
+    ("fig4", ["own", "0.5", "max", "1", "1"], "named twice"),
+])
+def test_no_silent_fallback_in_the_experiments(module, argv, message):
+    """issue 41: a stray argument, a repeated arm or seed, an arm of another study: refused
+    with one line before any work, never ignored."""
+    import importlib
+    main = importlib.import_module(f"experiments.{module}").main
+    with pytest.raises(ValueError, match=message):
+        main(argv)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--train-files", ""], "names no file"),
+    (["--val-files", ""], "names no file"),
+    (["--init", ""], "names no file"),
+    (["--val-files", "testsets/coop/val", "--val-size", "12"], "does not go with --val-size"),
+    (["--val-files", "testsets/coop/val", "--val-agents", "1,2"], "does not go with --val-agents"),
+])
+def test_no_silent_fallback_in_train_flags(argv, message, capsys):
+    with pytest.raises(SystemExit):
+        T.parse_args(argv)
+    assert message in capsys.readouterr().err

@@ -622,3 +622,25 @@ def test_offline_rows_are_keyed_by_learner_and_run(tmp_path, monkeypatch):
     with open(path) as f:
         assert [(r["learner"], r["run"]) for r in csv.DictReader(f)] == [
             ("schedule", "runs/small_iql/act64_s0"), ("schedule", "runs/other_s0")]
+
+
+def test_the_dose_curve_reads_only_complete_points(tmp_path, monkeypatch, capsys):
+    """coop.bay_dose on synthetic per-seed files: every alpha's seeds 0-4, the mean and its
+    t interval clipped to [0, 100] %, and paired rows only where both arms have five seeds."""
+    import json
+    monkeypatch.setattr(coop, "RESULTS", tmp_path / "coop")
+    (tmp_path / "coop" / "bay").mkdir(parents=True)
+    shares = {"none": [0, 0, 0, 0, 1], "max0.5": [1, 1, 1, 1, 0.5], "max0.9": [0, 1, 1, 1, 1],
+              "max0.05": [0, 0]}                                  # two seeds in: not read
+    for arm, values in shares.items():
+        for seed, share in enumerate(values):
+            solved = [1] * int(4 * share) + [0] * (4 - int(4 * share))
+            (tmp_path / "coop" / "bay" / f"{arm}_s{seed}.json").write_text(json.dumps(
+                dict(arm=arm, seed=seed, test={"bay": dict(solved=solved)})))
+    rows = coop.bay_dose(figure=tmp_path / "dose.png")
+    out = capsys.readouterr().out
+    assert len(rows) == 17 and (tmp_path / "dose.png").is_file()
+    assert "| 0 | 5 | 0.0 0.0 0.0 0.0 100.0 | 20.0 [0.0, 75.5] |" in out    # clipped below 0
+    assert "| 0.05 | 2 | 0.0 0.0 | 0.0 [0.0, 0.0] (not read) |" in out
+    assert "| max0.5 | none | +70.0 |" in out and "| max0.9 | max0.5 | -10.0 |" in out
+    assert "| max0.05 | none |" not in out

@@ -431,23 +431,27 @@ def test_gif_of_one_instance_under_two_policies(tmp_path):
 
 
 def test_a_gif_of_a_big_map_has_readable_cells(tmp_path, monkeypatch):
-    """At least 14 pixels a cell of the drawn map (80 dpi gave a 40x40 map 8), two panels."""
+    """At least 14 pixels a cell of the drawn map (80 dpi gave a 40x40 map 8), two panels;
+    by default only the rows and columns the agents use are drawn (evaluate.crop_box)."""
     import evaluate
-    seen = []
-    real = evaluate.readable_dpi
-    monkeypatch.setattr(evaluate, "readable_dpi",
-                        lambda fig, ax, shape: seen.append((fig, ax, real(fig, ax, shape)))
-                        or seen[-1][2])
-    maps, starts, goals = E.generate_instances(40, 4, 1, 0.2, seed=0)
-    frames = evaluate.animate(maps[0], starts[0], goals[0], {"a": "greedy", "b": "pibt"},
-                              tmp_path / "big.gif", max_steps=2)
-    (fig, ax, dpi), = seen
-    fig.set_dpi(dpi)
-    box = ax.get_window_extent()                   # pixels, as the last frame was drawn
-    assert min(box.width, box.height) / 40 >= 14
     from PIL import Image
-    with Image.open(tmp_path / "big.gif") as im:
-        assert im.n_frames == frames and im.size[0] > im.size[1]
+    maps, starts, goals = E.generate_instances(40, 4, 1, 0.2, seed=0)
+    real = evaluate.readable_dpi
+    for crop in (True, False):
+        seen = []
+        monkeypatch.setattr(evaluate, "readable_dpi",
+                            lambda fig, ax, shape: seen.append((fig, ax, shape,
+                                                                real(fig, ax, shape)))
+                            or seen[-1][3])
+        frames = evaluate.animate(maps[0], starts[0], goals[0], {"a": "greedy", "b": "pibt"},
+                                  tmp_path / "big.gif", max_steps=2, crop=crop)
+        (fig, ax, shape, dpi), = seen
+        assert (shape == (40, 40)) != crop
+        fig.set_dpi(dpi)
+        box = ax.get_window_extent()                   # pixels, as the last frame was drawn
+        assert min(box.width / shape[1], box.height / shape[0]) >= 14
+        with Image.open(tmp_path / "big.gif") as im:
+            assert im.n_frames == frames and im.size[0] > im.size[1]
 
 
 # ---------------------------------------------------------------- issue 17 pieces
@@ -618,3 +622,13 @@ def test_a_file_mixture_never_unlocks_and_resumes_only_on_its_own_files(tmp_path
     E.save_instances(pool / "bay.npz", maps[::-1], starts[::-1], goals[::-1])
     with pytest.raises(ValueError, match="the files differ from those the checkpoint"):
         T.resume(run["out"], updates=6, progress=False, echo=lambda s: None)
+
+
+def test_the_gif_crops_to_where_the_agents_go():
+    """evaluate.crop_box: the rows and columns the agents visit and their goals, two cells
+    wider, at least 12 a side, inside the map (issue 39: a readable --gif of a 40x40 map)."""
+    traces = [[np.array([[5, 5], [6, 7]]), np.array([[5, 6], [7, 7]])]]
+    assert evaluate.crop_box((40, 40), traces, np.array([[8, 9], [5, 5]])) == (1, 12, 2, 13)
+    assert evaluate.crop_box((10, 10), [[np.array([[0, 0]])]], np.array([[1, 1]])) == (0, 9, 0, 9)
+    r0, r1, c0, c1 = evaluate.crop_box((40, 40), [[np.array([[0, 39]])]], np.array([[1, 38]]))
+    assert (r0, c1) == (0, 39) and r1 - r0 == c1 - c0 == 11          # pushed inside the map
