@@ -576,8 +576,9 @@ def test_a_finished_result_is_replaced_only_when_told(monkeypatch, tmp_path, cap
         coop.main(["bay-fresh", "none", "--seeds", "3"])
     assert started == []
     monkeypatch.setattr(runner, "OVERWRITE", True)
-    monkeypatch.setattr(runner.subprocess, "run", lambda *a, **k: (_ for _ in ()).throw(
-        RuntimeError("train.py would start here")))
+    for start in ("Popen", "run"):                    # however train_run starts train.py
+        monkeypatch.setattr(runner.subprocess, start, lambda *a, **k: (_ for _ in ()).throw(
+            RuntimeError("train.py would start here")))
     with pytest.raises(RuntimeError, match="would start here"):
         coop.main(["pilot", "none", "--seeds", "100", "--name", "bay6"])
     assert len(started) == 1
