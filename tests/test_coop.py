@@ -645,3 +645,30 @@ def test_the_dose_curve_reads_only_complete_points(tmp_path, monkeypatch, capsys
     assert "| 0.05 | 2 | 0.0 0.0 | 0.0 [0.0, 0.0] (not read) |" in out
     assert "| max0.5 | none | +70.0 |" in out and "| max0.9 | max0.5 | -10.0 |" in out
     assert "| max0.05 | none |" not in out
+
+
+def test_the_transfer_split_keeps_the_rules_and_moves_the_corridor():
+    """experiments.coop_transfer: 'trained' is the benchmark's own bay and pocket (the same
+    grid, the same columns for starts and goals); every other geometry is a corridor no run
+    trained on, each instance valid (starts and goals free and distinct) and stored by seed."""
+    from experiments import coop_transfer as T
+    for name in T.MAPS:
+        grid, starts, goals = T.instances(name, "trained", count=50)
+        assert (grid == coop_maps.drawn(name)[0]).all()
+        _, ref_starts, ref_goals = coop_maps.instances(name, 50, 3)   # the test split's rules
+        for k in (0, 1):                                  # the same columns are drawn from
+            assert set(starts[:, k, 1]) == set(ref_starts[:, k, 1])
+            assert set(goals[:, k, 1]) == set(ref_goals[:, k, 1])
+        for geometry in T.GEOMETRIES:
+            maps, s, g = T.instances(name, geometry, count=50)
+            free = ~maps.astype(bool)
+            for m, a, b in zip(free, s, g):
+                assert m[tuple(a.T)].all() and m[tuple(b.T)].all()
+                assert len({tuple(x) for x in a}) == len({tuple(x) for x in b}) == 2
+            stored = E.load_instances(T.path(name, geometry))
+            np.testing.assert_array_equal(stored[1][:50], s)
+        up, s, g = T.instances(name, "upright", count=5)
+        assert up.shape[1:] == (11, 2)
+        mirror = T.instances(name, "mirror", count=5)
+        np.testing.assert_array_equal(mirror[1][:, :, 1], 10 - T.instances(name, "trained",
+                                                                           count=5)[1][:, :, 1])
