@@ -512,6 +512,9 @@ def _main(argv=None):
         if 2 * agents > size * size:
             p.error(f"--random {size} {agents}: {agents} agents need {2 * agents} cells for their "
                     f"starts and goals, a {size}x{size} map has {size * size}")
+    if args.max_steps is not None and args.max_steps > 100_000:
+        p.error(f"--max-steps must be <= 100000 (the test protocol's limit is 256), got "
+                f"{args.max_steps}")
     if args.threads > 4 * (os.cpu_count() or 1):
         p.error(f"--threads must be <= {4 * (os.cpu_count() or 1)} on this machine")
     if args.random:

@@ -253,7 +253,11 @@ LIMITS = dict(threads=4 * (os.cpu_count() or 1), channels=1024, hidden=4096, bat
               val_size=1024, max_size=1024, start_size=1024, val_instances=10_000, num_envs=4096,
               seq_len=4096, burn_in=4096, episode_steps=100_000, buffer_agent_steps=10 ** 8,
               agent_steps_per_update=10 ** 7, unlock_window=10 ** 6, max_agents=4096,
-              start_agents=4096, n_step=4096)
+              start_agents=4096, n_step=4096, val_steps=100_000, updates=10 ** 9,
+              target_every=10 ** 9, size_step=1024, actor_escape=100_000, log_every=10 ** 9,
+              checkpoint_every=10 ** 9, eval_every=10 ** 9)
+VALIDATION_CELLS = 10 ** 8
+"""validation holds val_instances x len(val_agents) maps of val_size^2 cells at once"""
 
 
 def check_limits(values: dict):
@@ -267,6 +271,13 @@ def check_limits(values: dict):
         if isinstance(value, (int, float)) and value > bound:
             raise ValueError(f"--{name.replace('_', '-')} must be <= {bound} on this machine, "
                              f"got {value}")
+    cells = (values.get("val_instances", 0) * len(values.get("val_agents") or ())
+             * values.get("val_size", 0) ** 2)
+    if not values.get("val_files") and cells > VALIDATION_CELLS:
+        raise ValueError(f"validation would hold {cells:.3g} cells (--val-instances "
+                         f"{values.get('val_instances')} x {len(values.get('val_agents'))} "
+                         f"agent counts x --val-size {values.get('val_size')}^2); at most "
+                         f"{VALIDATION_CELLS:.0e} on this machine")
     for name in ("val_agents", "crowd_agents"):
         if any(v > LIMITS["max_agents"] for v in values.get(name) or ()):
             raise ValueError(f"--{name.replace('_', '-')} must be counts <= {LIMITS['max_agents']}")

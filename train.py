@@ -669,6 +669,10 @@ def resume(run_dir, updates: int | None = None, progress: bool = True, echo=None
     if diff:
         raise ValueError(f"{out}/checkpoint.pt does not match the run's config.json in {diff}")
     made = state["learner"]["updates"] if isinstance(state.get("learner"), dict) else 0
+    if isinstance(made, int) and cfg.updates < made and updates is None:
+        raise ValueError(f"{out / 'config.json'} asks for {cfg.updates} updates, but its "
+                         f"checkpoint has made {made}: config.json was edited; a run is "
+                         "extended with --resume RUN --updates N, never by editing the file")
     if updates is not None and isinstance(made, int) and updates < made:
         raise ValueError(f"--updates {updates} is below the {made} updates {out} has made; a run "
                          "can be extended, never shortened")
@@ -695,6 +699,11 @@ def train(cfg: Config | None = None, out=None, progress: bool = True, echo=None,
     if state is not None and pool and state.get("pool") != pool_fingerprint(pool):
         raise ValueError(f"--train-files {cfg.train_files}: the files differ from those the "
                          "checkpoint was trained on (names or contents); resume with those")
+    val_pool = pool_fingerprint(instance_files(cfg.val_files)) if cfg.val_files else None
+    if state is not None and val_pool and state.get("val_files", val_pool) != val_pool:
+        raise ValueError(f"--val-files {cfg.val_files}: the files differ from those the run "
+                         "was validated on (names or contents): its log.csv would mix two "
+                         "validation sets; resume with those")
     try:
         if state is not None:
             learner.load_state_dict(state["learner"])
@@ -734,6 +743,7 @@ def train(cfg: Config | None = None, out=None, progress: bool = True, echo=None,
                          "curriculum": curriculum.state_dict(), "actors": actors.state_dict(),
                          "counters": counters, "numpy_rng": rng.bit_generator.state,
                          "pool": pool_fingerprint(pool) if pool else None,
+                         "val_files": val_pool,
                          "torch_rng": torch.get_rng_state()},
                         out / "checkpoint.pt")
             save_atomic(policy_state(learner.policy, dataclasses.asdict(cfg), counters),

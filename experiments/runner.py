@@ -165,16 +165,24 @@ def env_switch(name: str, default: bool = False) -> bool:
     raise ValueError(f"{name}={os.environ[name]!r}: use 1/true/yes/on or 0/false/no/off")
 
 
+MAX_SEEDS, MAX_SEED = 1000, 10 ** 6
+"""--seeds' bounds: a study runs tens of seeds; checked before a range is built"""
+
+
 def seeds_arg(text: str) -> list:
-    """'0-9' or '0,3,5' -> a list of distinct seeds, as --seeds takes them."""
+    """'0-9' or '0,3,5' -> a list of distinct seeds, as --seeds takes them (bounded before
+    a range is built: at most MAX_SEEDS, each <= MAX_SEED)."""
     try:
-        if "-" in text:
-            lo, hi = (int(x) for x in text.split("-"))
-            seeds = list(range(lo, hi + 1))
-        else:
-            seeds = [int(x) for x in text.split(",")]
+        ends = [int(x) for x in text.split("-")] if "-" in text else None
+        listed = None if ends else [int(x) for x in text.split(",")]
     except ValueError:
         raise ValueError(f"--seeds must look like 0-9 or 0,3,5, got {text!r}") from None
+    if ends is not None and len(ends) != 2:
+        raise ValueError(f"--seeds must look like 0-9 or 0,3,5, got {text!r}")
+    if ends and (ends[1] - ends[0] >= MAX_SEEDS or ends[1] > MAX_SEED) or listed and (
+            len(listed) > MAX_SEEDS or max(listed) > MAX_SEED):
+        raise ValueError(f"--seeds {text!r}: at most {MAX_SEEDS} seeds, each <= {MAX_SEED}")
+    seeds = list(range(ends[0], ends[1] + 1)) if ends else listed
     if not seeds or len(set(seeds)) < len(seeds) or min(seeds) < 0:
         raise ValueError(f"--seeds {text!r}: need distinct seeds >= 0, low-high with low <= high")
     return seeds

@@ -459,8 +459,9 @@ def main(argv: list):
         for flag in numbers:
             rest, value = take_option(rest, flag)
             if value is not None:
-                if not value.isdigit() or int(value) < 1:
-                    sys.exit(f"{flag} needs a positive whole number, e.g. {numbers[flag]}")
+                if not value.isdigit() or not 1 <= int(value) <= 100_000:
+                    sys.exit(f"{flag} needs a whole number from 1 to 100000, e.g. "
+                             f"{numbers[flag]}")
                 numbers[flag] = int(value)
         names, seeds = split_seeds(rest)
         if len(names) != 1 or names[0] not in RUNS:

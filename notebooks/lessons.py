@@ -22,7 +22,12 @@ ROOT = Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:          # run as `python notebooks/lessons.py`
     sys.path.insert(0, str(ROOT))
 
-import matplotlib.pyplot as plt        # noqa: E402
+try:
+    import matplotlib.pyplot as plt    # noqa: E402
+except ValueError as err:              # MPLBACKEND names no backend: one line, not a trace
+    if __name__ != "__main__":
+        raise
+    sys.exit(f"error: matplotlib: {' '.join(str(err).split())[:240]} (unset MPLBACKEND?)")
 import numpy as np                     # noqa: E402
 from matplotlib.lines import Line2D    # noqa: E402
 from matplotlib.patches import FancyArrowPatch, Patch  # noqa: E402
@@ -925,13 +930,15 @@ def main(argv=None):
         fig = twin_figure(logs, "Twin learners on one data stream, fresh weights, alpha = 0.5",
                           fig4.SETTING["target_every"], success=False, decision=True)
         run_folder.replace_atomic(figures / "loss_comparison.png",
-                             lambda tmp: fig.savefig(tmp, format="png", dpi=100, bbox_inches="tight"))
+                                  lambda tmp: fig.savefig(tmp, format="png", dpi=100,
+                                                          bbox_inches="tight"))
         print(figures / "loss_comparison.png")
     if "results" in which:
         paper = json.loads((ROOT / "results" / "paper_tables.json").read_text())["sizes"]
         fig = results_figure(40, our_results(40), paper)
         run_folder.replace_atomic(figures / "cors_vs_dhc_40x40.png",
-                             lambda tmp: fig.savefig(tmp, format="png", dpi=100, bbox_inches="tight"))
+                                  lambda tmp: fig.savefig(tmp, format="png", dpi=100,
+                                                          bbox_inches="tight"))
         print(figures / "cors_vs_dhc_40x40.png")
     if "gif" in which:
         out = ROOT / "docs" / "dhc_vs_cors.gif"
@@ -940,4 +947,5 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    from experiments.runner import cli          # every failure one line, as every entry point
+    cli(main)

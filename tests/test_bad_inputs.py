@@ -712,3 +712,91 @@ def test_no_silent_fallback_in_train_flags(argv, message, capsys):
     with pytest.raises(SystemExit):
         T.parse_args(argv)
     assert message in capsys.readouterr().err
+
+
+def test_resume_is_exact_or_refused(tmp_path):
+    """issue 41: config.json edited to fewer updates than made, and --val-files whose
+    contents changed, are refused with one line naming the difference."""
+    import json
+    import shutil
+    val = tmp_path / "val"
+    val.mkdir()
+    shutil.copy("testsets/coop/val/bay.npz", val / "bay.npz")
+    cfg = T.make_config("smoke", updates=20, checkpoint_every=10, eval_every=10,
+                        val_files=str(val), val_steps=16)
+    run = T.train(cfg, out=tmp_path / "run", progress=False, echo=lambda s: None)["out"]
+    saved = json.loads((run / "config.json").read_text())
+    (run / "config.json").write_text(json.dumps({**saved, "updates": 10}))
+    with pytest.raises(ValueError, match="asks for 10 updates, but its checkpoint has made 20"):
+        T.resume(run, progress=False)
+    (run / "config.json").write_text(json.dumps(saved))
+    maps, starts, goals = E.load_instances(val / "bay.npz")
+    E.save_instances(val / "bay.npz", maps[:5], starts[:5], goals[:5])
+    with pytest.raises(ValueError, match="--val-files .* differ from those the run was validated"):
+        T.resume(run, updates=30, progress=False)
+
+
+def test_lessons_py_ends_every_failure_with_one_line():
+    """issue 41: notebooks/lessons.py, the last entry point without the one-line wrapper."""
+    import os
+    import subprocess
+    import sys
+    from conftest import ROOT
+    for argv, extra_env, message in [(["bogus"], {}, "choose from loss, results, gif"),
+                                     (["loss"], {"MPLBACKEND": "nonexistent"}, "matplotlib")]:
+        done = subprocess.run([sys.executable, "notebooks/lessons.py", *argv], cwd=ROOT,
+                              capture_output=True, text=True, timeout=120,
+                              env={**os.environ, **extra_env})
+        assert done.returncode != 0 and "Traceback" not in done.stderr, done.stderr
+        assert message in done.stderr.strip().splitlines()[-1]
+
+
+NUMBERS = ["0", "-1", "999999999999", "1e12", "nan", "inf", "abc"]
+"""what the parser walk tries for every numeric flag (issue 41, bounds by one table)"""
+
+
+def test_every_numeric_train_flag_is_bounded_before_any_work(capsys):
+    """Every numeric flag of train.py at 0, -1, huge, nan, inf and a non-number: accepted
+    only where Config's rules and model.LIMITS allow it, else refused with one line
+    (argparse's or the config's) before anything is built; huge, nan and text never pass."""
+    import math
+    from model import check_limits
+    for f in dataclasses.fields(T.Config):
+        if f.type not in (int, float, tuple):
+            continue
+        flag = "--" + f.name.replace("_", "-")
+        for value in NUMBERS:
+            try:
+                _, overrides = T.parse_args([flag, value])
+                cfg = T.make_config("smoke", **overrides)
+                check_limits(dataclasses.asdict(cfg))
+            except SystemExit:
+                err = capsys.readouterr().err.strip().splitlines()
+                assert err and "error" in err[-1], (flag, value)
+                continue
+            except ValueError as err:
+                assert "\n" not in str(err), (flag, value)
+                continue
+            number = float(value) if value not in ("abc",) else math.nan
+            bounded = f.name in ("lr", "grad_clip", "epsilon_alpha", "prior_weight",
+                                 "prior_crowded_weight", "prior_margin", "seed", "val_seed")
+            assert math.isfinite(number) and (abs(number) < 1e9 or bounded), (flag, value)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["coop", "fresh", "none", "--seeds", "0-999999999"], "at most 1000 seeds"),
+    (["small_iql", "fresh", "base", "--instances", "100000000"], "from 1 to 100000"),
+])
+def test_experiment_counts_are_bounded_before_any_work(argv, message, capsys):
+    import importlib
+    main = importlib.import_module(f"experiments.{argv[0]}").main
+    with pytest.raises((ValueError, SystemExit)) as caught:
+        main(argv[1:])
+    assert message in str(caught.value)
+
+
+def test_a_validation_too_big_for_memory_is_refused_first():
+    from model import check_limits
+    cfg = T.make_config("smoke", val_instances=10_000, val_size=1024)
+    with pytest.raises(ValueError, match="validation would hold"):
+        check_limits(dataclasses.asdict(cfg))

@@ -174,7 +174,7 @@ def test_fresh_plays_a_runs_last_policy_on_unseen_instances(tmp_path, monkeypatc
         rows = [(r["run"], r["instance_seed"], r["instances"]) for r in csv.DictReader(f)]
     assert rows == [("other", "1", "9"), ("act16-lr-long", "4242", "500"),
                     ("act16-lr-long", "5151", "12"), ("act16-lr-long", "4242", "20")]
-    with pytest.raises(SystemExit, match="--instances needs a positive whole number"):
+    with pytest.raises(SystemExit, match="--instances needs a whole number from 1 to 100000"):
         small_iql.main(["fresh", "act16-lr-long", "--instances", "0"])
 
 
