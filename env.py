@@ -545,6 +545,17 @@ def load_instances(path):
     return _check_instances(maps, starts, goals, str(path))
 
 
+def file_kind(path) -> str:
+    """What a path that is there but no regular file or folder is: 'a FIFO', 'a device', ..."""
+    import stat
+    mode = Path(path).stat().st_mode
+    for test, kind in ((stat.S_ISFIFO, "a FIFO (named pipe)"), (stat.S_ISCHR, "a device"),
+                       (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket")):
+        if test(mode):
+            return kind
+    return "not a regular file"
+
+
 def instance_files(path) -> list:
     """[(name, maps, starts, goals)] of one .npz instance file, or of every
     .npz in a folder (by name; `name` is the file's stem)."""
@@ -555,6 +566,8 @@ def instance_files(path) -> list:
             raise ValueError(f"{path}: a folder with no .npz instance files")
     elif path.is_file():
         files = [path]
+    elif path.exists():
+        raise ValueError(f"{path}: {file_kind(path)}, not an instance file or folder")
     else:
         raise FileNotFoundError(f"{path}: no such instance file or folder")
     return [(f.stem, *load_instances(f)) for f in files]

@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import io
+import json
 import os
 import re
 import shutil
@@ -111,6 +112,32 @@ RUN_FILES = ("config.json", "log.csv", "checkpoint.pt", "policy.pt")
 RUN_MARK = ".cors-run"
 """the file every run folder this project makes holds (train.py's and clear_run_dir's): a
 folder without it is never emptied"""
+
+
+def check_room(out, need: int, what: str) -> None:
+    """Refuse, before a run starts, a disk at `out` (or the first folder above it that is
+    there) with less than `need` bytes free: what its end needs, said with its path."""
+    where = Path(out).resolve()
+    while not where.exists():
+        where = where.parent
+    free = shutil.disk_usage(where).free
+    if free < need:
+        raise OSError(f"{where}: {free / 1e6:.0f} MB free on its disk, and {what} needs about "
+                      f"{need / 1e6:.0f} MB; free some room first (nothing was written)")
+
+
+def new_run_dir(stem: str, parent="runs") -> Path:
+    """PARENT/STEM, created here and by no one else (a suffix -2, -3, ... when two runs
+    start in the same second)."""
+    Path(parent).mkdir(exist_ok=True)
+    for k in range(1, 1000):
+        out = Path(parent) / (stem if k == 1 else f"{stem}-{k}")
+        try:
+            out.mkdir()
+            return out
+        except FileExistsError:
+            continue
+    raise OSError(f"cannot create a new folder {parent}/{stem}-N")
 
 
 def check_new_run_dir(out, echo=print) -> None:
@@ -320,12 +347,29 @@ def trim_log(path: Path, updates: int):
     write_csv_atomic(path, None, [header] + keep)
 
 
+def read_json(path):
+    """A results JSON file, a parse error naming the file (one of a study's many)."""
+    try:
+        return json.loads(Path(path).read_text())
+    except (ValueError, UnicodeDecodeError) as err:
+        raise ValueError(f"{path}: not valid JSON ({one_line(err)}); cut short by a kill? "
+                         "its command writes it again") from None
+
+
 def read_log(path) -> dict:
     """log.csv as {column: np.ndarray}: numbers as floats (nan where a row
     has none, e.g. validation between two evaluations), text as strings."""
-    with open(path) as f:
-        reader = csv.DictReader(f)
-        rows, names = list(reader), reader.fieldnames or []
+    try:
+        with open(path) as f:
+            reader = csv.DictReader(f)
+            rows, names = list(reader), reader.fieldnames or []
+    except (UnicodeDecodeError, csv.Error) as err:
+        raise ValueError(f"{path}: not a log.csv ({one_line(err)})") from None
+    torn = [i + 2 for i, r in enumerate(rows) if None in r or None in r.values()]
+    if torn:
+        raise ValueError(f"{path}: row {torn[0]} has {'more' if None in rows[torn[0] - 2] else 'fewer'}"
+                         f" fields than the header (cut short by a kill? train.py --resume "
+                         "trims a run's own log)")
     out = {}
     for k in names:
         vals = [r[k] for r in rows]

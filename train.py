@@ -16,6 +16,7 @@ Shape letters (docs/design.md §0, one meaning in every file): T steps, N agents
 (flat over a batch), D hidden, n agents of one episode, L its length, S = burn-in + T + n-step.
 """
 import collections
+import importlib
 import dataclasses
 import json
 import math
@@ -633,21 +634,6 @@ LAST_CHECKPOINT: dict = {}
 """Where this process last saved a checkpoint (path, updates, out): what Ctrl-C reports."""
 
 
-def new_run_dir(cfg: Config) -> Path:
-    """runs/<preset>_<term>_a<alpha>_s<seed>_<time>, created here and by no one
-    else (a suffix -2, -3, ... when two runs start in the same second)."""
-    stem = (f"{cfg.preset}_{cfg.term}_a{cfg.alpha:g}_s{cfg.seed}_"
-            f"{time.strftime('%Y%m%d-%H%M%S')}")
-    Path("runs").mkdir(exist_ok=True)
-    for k in range(1, 1000):
-        out = Path("runs") / (stem if k == 1 else f"{stem}-{k}")
-        try:
-            out.mkdir()
-            return out
-        except FileExistsError:
-            continue
-    raise OSError(f"cannot create a new folder runs/{stem}-N")
-
 def resume(run_dir, updates: int | None = None, progress: bool = True, echo=None) -> dict:
     """Continue the run in `run_dir` from its checkpoint, with its own config;
     `updates` may extend it."""
@@ -681,6 +667,14 @@ def resume(run_dir, updates: int | None = None, progress: bool = True, echo=None
     return train(cfg, out, progress=progress, echo=echo, _state=state)     # takes the lock
 
 
+def checkpoint_bytes(cfg: Config) -> int:
+    """About twice the most a checkpoint of `cfg` takes (the new one is written beside the
+    last): a full replay (views, hidden states) and the network four times (with Adam's)."""
+    params = sum(p.numel() for p in Network(cfg.model_config()).parameters())
+    per_step = 6 * 9 * 9 + 4 * cfg.hidden + 64
+    return 2 * (cfg.buffer_agent_steps * per_step + 16 * params) + 10 ** 7
+
+
 def train(cfg: Config | None = None, out=None, progress: bool = True, echo=None,
           _state=None) -> dict:
     """Run training; returns {"out": run folder, "counters": ..., "updates": ...,
@@ -688,6 +682,9 @@ def train(cfg: Config | None = None, out=None, progress: bool = True, echo=None,
     state, say = _state, echo or (tqdm.write if progress else print)
     cfg = (cfg or make_config()).check()    # every check before the run folder is touched:
     check_limits(dataclasses.asdict(cfg))     # sizes, seeds, agents a map can hold
+    importlib.import_module("matplotlib.figure")   # the run's end draws curves.png with it
+    run_folder.check_room(out if out is not None else "runs", checkpoint_bytes(cfg),
+                          "a checkpoint of this run (twice, while it replaces the last)")
     torch.set_num_threads(cfg.threads)
     device = resolve_device(cfg.device)
     torch.manual_seed(cfg.seed)
@@ -722,7 +719,8 @@ def train(cfg: Config | None = None, out=None, progress: bool = True, echo=None,
     except (KeyError, TypeError, ValueError, IndexError, AttributeError, RuntimeError) as err:
         raise ValueError(f"{out}/checkpoint.pt has a malformed entry ({one_line(err)})") from None
     validation = evaluate.Validation(cfg) if cfg.eval_every else None
-    out = Path(out) if out is not None else new_run_dir(cfg)
+    out = Path(out) if out is not None else run_folder.new_run_dir(   # runs/<preset>_<term>_...
+        f"{cfg.preset}_{cfg.term}_a{cfg.alpha:g}_s{cfg.seed}_{time.strftime('%Y%m%d-%H%M%S')}")
     ours = not out.is_dir() or not any(out.iterdir())     # a folder of someone's files is
     with run_lock(out):                   # one lock for every run folder (run_folder.run_lock)
         if ours:                                          # trained in, never marked for clearing

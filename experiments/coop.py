@@ -137,7 +137,7 @@ def references(split: str = "test") -> dict:
 
 def load_references(split: str = "test") -> dict:
     path = RESULTS / f"references_{split}.json"
-    return json.loads(path.read_text()) if path.is_file() else references(split)
+    return run_folder.read_json(path) if path.is_file() else references(split)
 
 
 def run(arm: str, seed: int):
@@ -157,7 +157,7 @@ def replay(arm: str, seed: int) -> dict:
     its JSON's `test` rewritten: for the runs whose test play took `auto`, bf16 on a CPU with
     native bf16 (docs/experiments/mixture.md). Returns how many instances per map changed."""
     path = RESULTS / f"{arm}_s{seed}.json"
-    result = json.loads(path.read_text())
+    result = run_folder.read_json(path)
     before = result["test"]
     after = play(small_map_policy(RESULTS / "policies" / f"{arm}_s{seed}.pt"), split="test")
     changed = {name: int(sum(a != b for a, b in zip(before[name]["steps"], after[name]["steps"])))
@@ -314,7 +314,7 @@ def study_table(name: str) -> dict:
               "fresh instances also in train |")
         print("|---|---|---|---|---|---|")
         for path in fresh:
-            f = json.loads(path.read_text())
+            f = run_folder.read_json(path)
             result = results.get(f["arm"], {}).get(f["seed"])
             if result is None:
                 continue
@@ -435,7 +435,7 @@ def finished(folder=None, arms=MIXTURE_ARMS) -> dict:
         for path in sorted(folder.glob(f"{arm}_s*.json")):
             seed = path.stem[len(arm) + 2:]
             if seed.isdigit():
-                out.setdefault(arm, {})[int(seed)] = json.loads(path.read_text())
+                out.setdefault(arm, {})[int(seed)] = run_folder.read_json(path)
     return out
 
 
@@ -539,7 +539,7 @@ def fresh_table(done: dict) -> list:
     maps), with how many fresh instances are also in the train split."""
     rows = []
     for path in sorted(RESULTS.glob("*_fresh.json")):
-        f = json.loads(path.read_text())
+        f = run_folder.read_json(path)
         test = done.get(f["arm"], {}).get(f["seed"])
         if test is not None:
             rows.append(dict(arm=f["arm"], seed=f["seed"], instances_seed=f["instances_seed"],

@@ -545,7 +545,7 @@ def test_a_folder_the_project_did_not_make_is_never_emptied(tmp_path):
 def test_runs_without_out_never_share_a_folder(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     cfg = T.make_config("smoke")
-    folders = {T.new_run_dir(cfg) for _ in range(3)}
+    folders = {run_folder.new_run_dir(f"{cfg.preset}_x") for _ in range(3)}
     assert len(folders) == 3 and all(f.is_dir() for f in folders)
 
 
@@ -800,3 +800,30 @@ def test_a_validation_too_big_for_memory_is_refused_first():
     cfg = T.make_config("smoke", val_instances=10_000, val_size=1024)
     with pytest.raises(ValueError, match="validation would hold"):
         check_limits(dataclasses.asdict(cfg))
+
+
+def test_a_file_cut_short_or_of_the_wrong_kind_is_named(tmp_path):
+    """issue 41: a log CSV or results JSON cut short names its file (one of a study's ~130),
+    and a FIFO given as instances is named as what it is."""
+    import os
+    (tmp_path / "log.csv").write_text("update,loss\n1,0.1\n2")
+    with pytest.raises(ValueError, match=r"log.csv: row 3 has fewer fields"):
+        run_folder.read_log(tmp_path / "log.csv")
+    (tmp_path / "none_s0.json").write_text('{"test": {"bay": [1, 2')
+    with pytest.raises(ValueError, match=r"none_s0.json: not valid JSON"):
+        run_folder.read_json(tmp_path / "none_s0.json")
+    os.mkfifo(tmp_path / "fifo")
+    with pytest.raises(ValueError, match="a FIFO"):
+        E.instance_files(tmp_path / "fifo")
+
+
+def test_a_disk_without_room_for_the_checkpoint_is_refused_at_the_start(tmp_path, monkeypatch):
+    """issue 41: what a run needs at its end is checked at its start; a full disk is named
+    with its path, and nothing is made."""
+    import collections
+    import shutil as sh
+    usage = collections.namedtuple("usage", "total used free")
+    monkeypatch.setattr(sh, "disk_usage", lambda path: usage(10 ** 9, 10 ** 9 - 10 ** 6, 10 ** 6))
+    with pytest.raises(OSError, match=r"1 MB free on its disk, and a checkpoint of this run"):
+        T.train(T.make_config("smoke"), out=tmp_path / "run", progress=False, echo=lambda s: None)
+    assert not (tmp_path / "run").exists()
