@@ -199,6 +199,10 @@ def table() -> dict:
     out = {}
     for name in MAPS:
         arms = [a for a in coop.STUDIES[name] if (name, "trained", a) in got]
+        if not arms:
+            print(f"\n{name}: no policy played yet (python -m experiments.coop_transfer play "
+                  f"{name})")
+            continue
         print(f"\n{name}: greedy success per geometry, mean over seeds (seeds); paired "
               "differences in points, 95 % t interval, sign-flip p\n")
         print("| geometry | " + " | ".join(f"`{a}`" for a in arms) + " | "
