@@ -306,6 +306,7 @@ def study_table(name: str) -> dict:
             p = stats.paired_seeds([done[against][s]["success"] for s in common],
                                    [done[arm][s]["success"] for s in common])
             paired.append(dict(arm=arm, against=against, measure="success", **p))
+    print("\n" + provenance_line(results))
     fresh = sorted((RESULTS / name).glob("*_fresh.json"))
     if fresh:
         print(f"\nthe same policies on fresh {name} instances (`{name}-fresh`), against their "
@@ -334,6 +335,25 @@ def study_table(name: str) -> dict:
             print(f"| {p['arm']} | {p['against']} | {p['seeds']} | {100 * p['mean_diff']:+.1f} | "
                   f"[{100 * p['ci_low']:+.1f}, {100 * p['ci_high']:+.1f}] | {p['p']:.3f} |")
     return done
+
+
+def provenance_line(results: dict) -> str:
+    """Where each arm's seeds ran, from their JSON (issue 40): CPU capability and precision,
+    'unrecorded' for the files older than those fields; a paired arm whose seeds mix
+    precisions is said to pool them."""
+    parts, mixed = [], []
+    for arm, by_seed in results.items():
+        kinds = {}
+        for seed, r in sorted(by_seed.items()):
+            kind = (f"{r['cpu'].split(',')[0]} {r.get('precision', '?')}" if "cpu" in r
+                    else "unrecorded")
+            kinds.setdefault(kind, []).append(seed)
+        parts.append(f"{arm}: " + "; ".join(f"{k} ({len(v)})" for k, v in kinds.items()))
+        if len({k.split()[-1] for k in kinds if k != "unrecorded"}) > 1:
+            mixed.append(arm)
+    line = "where the seeds ran (CPU, precision; seeds): " + " | ".join(parts)
+    return line + (f"\n**pools precisions**: {', '.join(mixed)} mix float32 and bf16 seeds"
+                   if mixed else "")
 
 
 def bay_table() -> dict:
@@ -630,6 +650,7 @@ def table():
                 f"{100 * c['mean_diff']:+.1f} [{100 * c['ci_low']:+.1f}, {100 * c['ci_high']:+.1f}]"
                 for c in cells) + " |")
     print("\n" + read_primary(numbers))
+    print("\n" + provenance_line(done))
     fresh_rows = fresh_table(done)
     if fresh_rows:
         print("\nthe same policies on fresh instances of the seven maps (`fresh`), against the "

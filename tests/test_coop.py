@@ -672,3 +672,16 @@ def test_the_transfer_split_keeps_the_rules_and_moves_the_corridor():
         mirror = T.instances(name, "mirror", count=5)
         np.testing.assert_array_equal(mirror[1][:, :, 1], 10 - T.instances(name, "trained",
                                                                            count=5)[1][:, :, 1])
+
+
+def test_the_tables_say_where_each_arms_seeds_ran():
+    """issue 40: each arm's CPU and precision from its seeds' JSON, and a warning where an
+    arm pools float32 and bf16 seeds."""
+    results = {"none": {0: {}, 1: {"cpu": "AVX2, native bf16: no", "precision": "float32"}},
+               "max0.5": {0: {"cpu": "AVX2", "precision": "float32"},
+                          1: {"cpu": "AVX512", "precision": "bf16"}}}
+    line = coop.provenance_line(results)
+    assert "none: unrecorded (1); AVX2 float32 (1)" in line
+    assert "max0.5: AVX2 float32 (1); AVX512 bf16 (1)" in line
+    assert "**pools precisions**: max0.5 mix float32 and bf16 seeds" in line
+    assert "pools" not in coop.provenance_line({"none": results["none"]})
