@@ -142,10 +142,7 @@ def play(names=MAPS, arms=None) -> list:
     import torch
     torch.set_num_threads(1)
     files = {(n, g): env.load_instances(path(n, g)) for n in names for g in GEOMETRIES}
-    old = []
-    if RESULTS.is_file():
-        with open(RESULTS) as f:
-            old = list(csv.DictReader(f))
+    old = read_rows() if RESULTS.is_file() else []
     rows, where = [], provenance()
     for name, arm, seed, policy_path in stored_policies():
         if name not in names or arms is not None and arm not in arms:
@@ -162,7 +159,7 @@ def play(names=MAPS, arms=None) -> list:
             f"{r['geometry']} {100 * r['success']:.0f}%" for r in rows[-len(GEOMETRIES):]),
             flush=True)
     if not rows:
-        sys.exit(f"no stored policy of {list(names)} {arms or ''} to play")
+        raise ValueError(f"no stored policy of {list(names)} {arms or ''} to play")
     key = lambda r: (r["map"], r["geometry"], r["arm"], str(r["seed"]))  # noqa: E731
     new = {key(r): r for r in rows}
     for r in old:
@@ -186,13 +183,29 @@ def as_csv(rows: list) -> str:
     return out.getvalue()
 
 
+def read_rows() -> list:
+    """results/coop_transfer.csv's rows, each checked whole (a file cut short by a kill is
+    named with its row, never read as data nor written back)."""
+    with open(RESULTS, newline="") as f:
+        reader = csv.DictReader(f)
+        rows = list(reader)
+    for k, r in enumerate(rows, start=2):
+        try:
+            assert None not in r and None not in r.values() and r["map"] in MAPS
+            assert r["geometry"] in GEOMETRIES and r["seed"].isdigit()
+            assert 0 <= float(r["success"]) <= 1 and 0 < float(r["steps"]) <= coop.STEPS
+        except (AssertionError, KeyError, ValueError):
+            raise ValueError(f"{RESULTS}: row {k} is not a whole result ({list(r.values())[:7]}); "
+                             "cut short? `git checkout` it or play again with --overwrite") from None
+    return rows
+
+
 def table() -> dict:
     """Per map and geometry: each arm's mean success over its seeds, and each arm against
     `none` and near0.5 against max0.5, paired by seed (95 % t interval, sign-flip p)."""
     if not RESULTS.is_file():
         sys.exit("no transfer results yet: python -m experiments.coop_transfer play")
-    with open(RESULTS) as f:
-        rows = list(csv.DictReader(f))
+    rows = read_rows()
     got = {}
     for r in rows:
         got.setdefault((r["map"], r["geometry"], r["arm"]), {})[int(r["seed"])] = float(r["success"])
@@ -242,7 +255,13 @@ def main(argv: list):
     names, arms = take_option(argv[1:], "--arms")
     if arms == "" or any(n not in MAPS for n in names):
         raise ValueError(f"usage: play [MAP ...] [--arms A,B]; maps {MAPS}")
-    play(tuple(names) or MAPS, None if arms is None else arms.split(","))
+    names = tuple(names) or MAPS
+    arms = None if arms is None else arms.split(",")
+    unknown = sorted(set(arms or ()) - {a for n in names for a in coop.STUDIES[n]})
+    if unknown:
+        raise ValueError(f"--arms: {unknown} is no arm of {list(names)}'s studies "
+                         f"({sorted({a for n in names for a in coop.STUDIES[n]})})")
+    play(names, arms)
 
 
 if __name__ == "__main__":

@@ -460,8 +460,8 @@ def main(argv: list):
             rest, value = take_option(rest, flag)
             if value is not None:
                 if not value.isdigit() or not 1 <= int(value) <= 100_000:
-                    sys.exit(f"{flag} needs a whole number from 1 to 100000, e.g. "
-                             f"{numbers[flag]}")
+                    raise ValueError(f"{flag} needs a whole number from 1 to 100000, e.g. "
+                                     f"{numbers[flag]}")
                 numbers[flag] = int(value)
         names, seeds = split_seeds(rest)
         if len(names) != 1 or names[0] not in RUNS:

@@ -174,7 +174,7 @@ def test_fresh_plays_a_runs_last_policy_on_unseen_instances(tmp_path, monkeypatc
         rows = [(r["run"], r["instance_seed"], r["instances"]) for r in csv.DictReader(f)]
     assert rows == [("other", "1", "9"), ("act16-lr-long", "4242", "500"),
                     ("act16-lr-long", "5151", "12"), ("act16-lr-long", "4242", "20")]
-    with pytest.raises(SystemExit, match="--instances needs a whole number from 1 to 100000"):
+    with pytest.raises(ValueError, match="--instances needs a whole number from 1 to 100000"):
         small_iql.main(["fresh", "act16-lr-long", "--instances", "0"])
 
 
@@ -685,3 +685,18 @@ def test_the_tables_say_where_each_arms_seeds_ran():
     assert "max0.5: AVX2 float32 (1); AVX512 bf16 (1)" in line
     assert "**pools precisions**: max0.5 mix float32 and bf16 seeds" in line
     assert "pools" not in coop.provenance_line({"none": results["none"]})
+
+
+def test_the_transfer_table_refuses_a_torn_file_and_an_unknown_arm(tmp_path, monkeypatch):
+    """From the sweep: a torn results/coop_transfer.csv is named with its row, never read
+    nor written back; an unknown arm among known ones is refused, not skipped."""
+    from experiments import coop_transfer as T
+    good = "map,geometry,arm,seed,instances,success,steps\nbay,trained,none,0,200,0.5,30.1\n"
+    monkeypatch.setattr(T, "RESULTS", tmp_path / "coop_transfer.csv")
+    (tmp_path / "coop_transfer.csv").write_text(good + "bay,offcentre,max0.5,2,200,1.0,12.\n")
+    assert len(T.read_rows()) == 2                       # a whole row with steps 12. is fine
+    (tmp_path / "coop_transfer.csv").write_text(good + "bay,offcentre,max0.5,2,20")
+    with pytest.raises(ValueError, match="row 3 is not a whole result"):
+        T.table()
+    with pytest.raises(ValueError, match=r"\['nosucharm'\] is no arm"):
+        T.main(["play", "bay", "--arms", "none,nosucharm"])
