@@ -23,7 +23,6 @@ import argparse
 import dataclasses
 import json
 import math
-import os
 import re
 import sys
 import time
@@ -35,7 +34,7 @@ from tqdm import tqdm
 
 import env
 import planners
-from model import PRECISIONS, Network, comm_neighbours, load_policy
+from model import LIMITS, PRECISIONS, Network, comm_neighbours, load_policy
 from run_folder import (check_output, one_line, quiet_broken_pipe, read_log, replace_atomic,
                         validation_agents, validation_label, write_text_atomic)
 
@@ -420,9 +419,9 @@ def at_least(low: int):
 def threads(text: str) -> int:
     """An argparse type: a torch thread count, 1 to 4x this machine's cores."""
     value = at_least(1)(text)
-    if value > 4 * (os.cpu_count() or 1):
-        raise argparse.ArgumentTypeError(f"must be <= {4 * (os.cpu_count() or 1)} on this "
-                                         f"machine, got {value}")
+    if value > LIMITS["threads"]:
+        raise argparse.ArgumentTypeError(f"must be <= {LIMITS['threads']} on this machine, "
+                                         f"got {value}")
     return value
 
 
@@ -512,11 +511,11 @@ def _main(argv=None):
         if 2 * agents > size * size:
             p.error(f"--random {size} {agents}: {agents} agents need {2 * agents} cells for their "
                     f"starts and goals, a {size}x{size} map has {size * size}")
-    if args.max_steps is not None and args.max_steps > 100_000:
-        p.error(f"--max-steps must be <= 100000 (the test protocol's limit is 256), got "
-                f"{args.max_steps}")
-    if args.threads > 4 * (os.cpu_count() or 1):
-        p.error(f"--threads must be <= {4 * (os.cpu_count() or 1)} on this machine")
+    if args.max_steps is not None and args.max_steps > LIMITS["episode_steps"]:
+        p.error(f"--max-steps must be <= {LIMITS['episode_steps']} (the test protocol's limit "
+                f"is 256), got {args.max_steps}")
+    if args.threads > LIMITS["threads"]:
+        p.error(f"--threads must be <= {LIMITS['threads']} on this machine")
     if args.random:
         jobs = [(f"random_{s}x{s}_{n}agents_seed{args.seed}", (s, n)) for s, n in args.random]
     else:

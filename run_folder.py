@@ -88,6 +88,15 @@ def write_csv_atomic(path, fieldnames, rows, inputs=(), what: str = ""):
     write_text_atomic(path, text.getvalue(), inputs, what)
 
 
+def merge_csv(path, rows: list, key) -> None:
+    """The CSV at `path` with `rows` in: an old row whose `key(row)` one of `rows` has is
+    replaced, every other old row stays (the columns are rows[0]'s)."""
+    new = {key(r) for r in rows}
+    with open(path) if Path(path).is_file() else io.StringIO() as f:
+        old = [r for r in csv.DictReader(f) if key(r) not in new]
+    write_csv_atomic(path, rows[0], old + rows)
+
+
 def copy_atomic(source, path):
     """A copy of `source` through replace_atomic."""
     replace_atomic(path, lambda tmp: shutil.copyfile(source, tmp), [source])

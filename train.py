@@ -452,7 +452,6 @@ def reschedule(sched, lr: float, milestones: list):
     sched._last_lr = [group["lr"] for group in sched.optimizer.param_groups]
 
 
-
 class Learner:
     """DQN on sequences (DHC): Huber loss on n-step targets from a target network,
     Adam with a step schedule, gradient-norm clip; with `--prior`, plus the margin
@@ -667,10 +666,10 @@ def resume(run_dir, updates: int | None = None, progress: bool = True, echo=None
     return train(cfg, out, progress=progress, echo=echo, _state=state)     # takes the lock
 
 
-def checkpoint_bytes(cfg: Config) -> int:
+def checkpoint_bytes(cfg: Config, net: Network) -> int:
     """About twice the most a checkpoint of `cfg` takes (the new one is written beside the
     last): a full replay (views, hidden states) and the network four times (with Adam's)."""
-    params = sum(p.numel() for p in Network(cfg.model_config()).parameters())
+    params = sum(p.numel() for p in net.parameters())
     per_step = 6 * 9 * 9 + 4 * cfg.hidden + 64
     return 2 * (cfg.buffer_agent_steps * per_step + 16 * params) + 10 ** 7
 
@@ -683,24 +682,19 @@ def train(cfg: Config | None = None, out=None, progress: bool = True, echo=None,
     cfg = (cfg or make_config()).check()    # every check before the run folder is touched:
     check_limits(dataclasses.asdict(cfg))     # sizes, seeds, agents a map can hold
     importlib.import_module("matplotlib.figure")   # the run's end draws curves.png with it
-    run_folder.check_room(out if out is not None else "runs", checkpoint_bytes(cfg),
-                          "a checkpoint of this run (twice, while it replaces the last)")
     torch.set_num_threads(cfg.threads)
     device = resolve_device(cfg.device)
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     net = initial_network(cfg, device, init=state is None).set_precision(cfg.precision)
+    run_folder.check_room(out if out is not None else "runs", checkpoint_bytes(cfg, net),
+                          "a checkpoint of this run (twice, while it replaces the last)")
     pool = training_pool(cfg.train_files) if cfg.train_files else None
     learner, replay, curriculum = Learner(cfg, net, device), Replay(cfg), Curriculum(cfg, pool)
     counters = dict(env_steps=0, agent_steps=0, episodes=0, wall_s=0.0)
     if state is not None and pool and state.get("pool") != pool_fingerprint(pool):
         raise ValueError(f"--train-files {cfg.train_files}: the files differ from those the "
                          "checkpoint was trained on (names or contents); resume with those")
-    val_pool = pool_fingerprint(instance_files(cfg.val_files)) if cfg.val_files else None
-    if state is not None and val_pool and state.get("val_files", val_pool) != val_pool:
-        raise ValueError(f"--val-files {cfg.val_files}: the files differ from those the run "
-                         "was validated on (names or contents): its log.csv would mix two "
-                         "validation sets; resume with those")
     try:
         if state is not None:
             learner.load_state_dict(state["learner"])
@@ -719,6 +713,12 @@ def train(cfg: Config | None = None, out=None, progress: bool = True, echo=None,
     except (KeyError, TypeError, ValueError, IndexError, AttributeError, RuntimeError) as err:
         raise ValueError(f"{out}/checkpoint.pt has a malformed entry ({one_line(err)})") from None
     validation = evaluate.Validation(cfg) if cfg.eval_every else None
+    val_pool = (pool_fingerprint([(name, *sets) for name, sets in validation.sets.items()])
+                if validation and cfg.val_files else None)
+    if state is not None and val_pool and state.get("val_files", val_pool) != val_pool:
+        raise ValueError(f"--val-files {cfg.val_files}: the files differ from those the run "
+                         "was validated on (names or contents): its log.csv would mix two "
+                         "validation sets; resume with those")
     out = Path(out) if out is not None else run_folder.new_run_dir(   # runs/<preset>_<term>_...
         f"{cfg.preset}_{cfg.term}_a{cfg.alpha:g}_s{cfg.seed}_{time.strftime('%Y%m%d-%H%M%S')}")
     ours = not out.is_dir() or not any(out.iterdir())     # a folder of someone's files is

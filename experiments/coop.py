@@ -74,12 +74,12 @@ ARMS = {
     "max0.5": ["--term", "max", "--alpha", "0.5"],
     "near0.5": ["--term", "near", "--alpha", "0.5"],
 }
+"""near0.5 is a control, not the paper (docs/experiments/near_control.md): Eq. (5)'s mixing
+and neighbours, Table I's step cost in place of the neighbours' best replies"""
 DOSE = (0.05, 0.1, 0.25, 0.35, 0.7, 0.9)
 """bay's dose curve (docs/experiments/bay_dose.md): Eq. 5 at these alphas beside the stored
 0 (none), 0.1675 and 0.5"""
 ARMS.update({f"max{a:g}": ["--term", "max", "--alpha", f"{a:g}"] for a in DOSE})
-"""near0.5 is a control, not the paper (docs/experiments/near_control.md): Eq. (5)'s mixing
-and neighbours, Table I's step cost in place of the neighbours' best replies"""
 MIXTURE_ARMS = ("none", "average0.1675", "average0.5", "max0.1675", "max0.5")
 """the mixture comparison's arms (docs/experiments/mixture.md), stated before its runs; the
 later arms (near0.5, the dose curve) are one-map studies' only"""
@@ -391,8 +391,7 @@ def bay_dose(figure=ROOT / "docs" / "bay_dose.png") -> list:
     for a in alphas:
         v = [100 * success[a][s] for s in sorted(success[a])]
         mean = float(np.mean(v)) if v else float("nan")
-        half = (stats.t_975(len(v) - 1) * float(np.std(v, ddof=1)) / np.sqrt(len(v))
-                if len(v) > 1 else float("nan"))
+        half = stats.t_half_width(v) if len(v) > 1 else float("nan")
         points.append((a, mean, max(0.0, mean - half), min(100.0, mean + half), v))
         print(f"| {a:g} | {len(v)} | " + " ".join(f"{x:.1f}" for x in v) + f" | {mean:.1f} "
               f"[{points[-1][2]:.1f}, {points[-1][3]:.1f}]" + ("" if a in complete
@@ -408,10 +407,9 @@ def bay_dose(figure=ROOT / "docs" / "bay_dose.png") -> list:
                                    [success[a][s] for s in DOSE_SEEDS])
             print(f"| {dose_arm(a)} | {dose_arm(b)} | {100 * p['mean_diff']:+.1f} | "
                   f"[{100 * p['ci_low']:+.1f}, {100 * p['ci_high']:+.1f}] | {p['p']:.3f} |")
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(figsize=(6.4, 3.6))
+    from matplotlib.figure import Figure       # no pyplot: the caller's backend is left alone
+    fig = Figure(figsize=(6.4, 3.6))
+    ax = fig.subplots()
     for a, mean, low, high, v in points:
         if not v:
             continue
@@ -423,7 +421,6 @@ def bay_dose(figure=ROOT / "docs" / "bay_dose.png") -> list:
            title="bay: success against α, seeds 0-4 (interval: 95 % t, clipped to 0-100)")
     run_folder.replace_atomic(figure, lambda tmp: fig.savefig(tmp, format="png", dpi=100,
                                                               bbox_inches="tight"))
-    plt.close(fig)
     return rows
 
 
@@ -510,8 +507,7 @@ def interval(values, scale: float = 1.0, unit: str | None = None) -> str:
     unit = f" {unit}" if unit else ""
     if len(values) < 2:
         return f"{values.mean():{spec}}{unit}" if len(values) else "-"
-    half = stats.t_975(len(values) - 1) * values.std(ddof=1) / np.sqrt(len(values))
-    return f"{values.mean():{spec}} ± {half:{spec}}{unit}"
+    return f"{values.mean():{spec}} ± {stats.t_half_width(values):{spec}}{unit}"
 
 
 def verdict(ci_low: float, ci_high: float) -> str:

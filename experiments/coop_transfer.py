@@ -137,8 +137,7 @@ def play(names=MAPS, arms=None) -> list:
     """Stored bay and pocket policies (all of `names`' maps, or those of `arms`), greedy, on
     their map's transfer files: one row per (map, geometry, arm, seed), merged into
     results/coop_transfer.csv by that key. A key already there with another result is
-    refused (runner.write_result) unless --overwrite: the same policy on the same file
-    plays the same episodes."""
+    refused unless --overwrite: the same policy on the same file plays the same episodes."""
     import torch
     torch.set_num_threads(1)
     files = {(n, g): env.load_instances(path(n, g)) for n in names for g in GEOMETRIES}
@@ -169,18 +168,8 @@ def play(names=MAPS, arms=None) -> list:
                 raise ValueError(f"{RESULTS.name}: {' '.join(key(r))} was {r['success']}, plays "
                                  f"{new[key(r)]['success']} now; add --overwrite to replace it")
     merged = [r for r in old if key(r) not in new] + rows
-    run_folder.write_text_atomic(RESULTS, as_csv(merged))   # rows added, none changed
+    run_folder.write_csv_atomic(RESULTS, merged[-1], merged)   # rows added, none changed
     return rows
-
-
-def as_csv(rows: list) -> str:
-    """The rows as CSV text, each with the provenance of its play (CPU, torch, commit)."""
-    import io
-    out = io.StringIO()
-    w = csv.DictWriter(out, list(rows[-1]))
-    w.writeheader()
-    w.writerows(rows)
-    return out.getvalue()
 
 
 def read_rows() -> list:
@@ -257,10 +246,11 @@ def main(argv: list):
         raise ValueError(f"usage: play [MAP ...] [--arms A,B]; maps {MAPS}")
     names = tuple(names) or MAPS
     arms = None if arms is None else arms.split(",")
-    unknown = sorted(set(arms or ()) - {a for n in names for a in coop.STUDIES[n]})
+    known = {a for n in names for a in coop.STUDIES[n]}
+    unknown = sorted(set(arms or ()) - known)
     if unknown:
         raise ValueError(f"--arms: {unknown} is no arm of {list(names)}'s studies "
-                         f"({sorted({a for n in names for a in coop.STUDIES[n]})})")
+                         f"({sorted(known)})")
     play(names, arms)
 
 

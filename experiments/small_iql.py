@@ -22,8 +22,6 @@ results/small_iql/NAME_sSEED.csv, so the table survives the git-ignored runs/.
 """
 from __future__ import annotations
 
-import csv
-import io
 import sys
 
 import numpy as np
@@ -248,12 +246,8 @@ def offline(run_dir, names, updates: int = 400, every: int = 50):
 def merge_offline(rows: list) -> None:
     """results/small_iql_offline.csv with `rows` in, keyed by (learner, run): a row of the
     same learner on another run stays."""
-    path = ROOT / "results" / "small_iql_offline.csv"
-    key = lambda r: (r["learner"], str(r["run"]))                     # noqa: E731
-    new = {key(r) for r in rows}
-    with open(path) if path.is_file() else io.StringIO() as f:       # other rows stay
-        old = [r for r in csv.DictReader(f) if key(r) not in new]
-    run_folder.write_csv_atomic(path, rows[0], old + rows)
+    run_folder.merge_csv(ROOT / "results" / "small_iql_offline.csv", rows,
+                         lambda r: (r["learner"], str(r["run"])))
 
 
 def endpoint(name: str, seed: int, last: int = 5) -> float:
@@ -341,12 +335,8 @@ def fresh(name: str, seeds, instances: int = 500, seed: int = FRESH_SEED, max_st
         print(f"{name} seed {k}: {100 * p:.1f} % +- {100 * half:.1f} of {instances} fresh "
               f"instances (validation endpoint {100 * rows[-1]['validation_endpoint']:.1f} %)",
               flush=True)
-    path = ROOT / "results" / "small_iql_fresh.csv"
-    key = lambda r: (r["run"], str(r["seed"]), str(r["instance_seed"]), str(r["instances"]))  # noqa: E731
-    new = {key(r) for r in rows}
-    with open(path) if path.is_file() else io.StringIO() as f:       # other rows stay
-        old = [r for r in csv.DictReader(f) if key(r) not in new]
-    run_folder.write_csv_atomic(path, rows[0], old + rows)
+    run_folder.merge_csv(ROOT / "results" / "small_iql_fresh.csv", rows, lambda r: (
+        r["run"], str(r["seed"]), str(r["instance_seed"]), str(r["instances"])))
     return rows
 
 

@@ -63,6 +63,12 @@ def t_975(df: int) -> float:
     return T_975[min(df, 30)]                  # past 30: the wider 30's
 
 
+def t_half_width(values) -> float:
+    """The 95 % t interval's half-width of the mean of `values` (at least two)."""
+    values = np.asarray(values, float)
+    return t_975(len(values) - 1) * float(values.std(ddof=1)) / math.sqrt(len(values))
+
+
 def paired_seeds(a, b) -> dict:
     """Arm B against arm A, one number per seed for each (the same seeds, in the same
     order): the mean difference B - A, its 95 % t interval, and the exact two-sided
@@ -74,7 +80,7 @@ def paired_seeds(a, b) -> dict:
                          f"and {b.shape}")
     d = b - a
     k, mean = len(d), float(d.mean())
-    half = t_975(k - 1) * d.std(ddof=1) / math.sqrt(k)
+    half = t_half_width(d)
     if k <= 16:                                  # every sign pattern, (2^k, k)
         signs = 1 - 2 * ((np.arange(2 ** k)[:, None] >> np.arange(k)) & 1)
     else:                                        # 2^16 seeded random patterns
