@@ -329,6 +329,11 @@ def connected_components(obstacles) -> np.ndarray:
 # --------------------------------------------------------------------------
 # The environment.
 
+OBS_RADIUS, OBS_CHANNELS = 4, 6
+"""DHC's view: 9x9 cells around the agent, six channels (GridEnv.observe); what every
+policy this project plays must read (model.load_policy checks a file's declared view)"""
+
+
 class GridEnv:
     """Multi-agent grid pathfinding with DHC's observations and CoRS's rewards.
 
@@ -339,7 +344,7 @@ class GridEnv:
     """
 
     def __init__(self, obstacles, starts, goals, *, rewards: Rewards = Rewards(),
-                 obs_radius: int = 4, max_steps: int = 256, conflict: str = "paper"):
+                 obs_radius: int = OBS_RADIUS, max_steps: int = 256, conflict: str = "paper"):
         if conflict not in CONFLICT_RULES:
             raise ValueError(f"conflict must be one of {CONFLICT_RULES}, got {conflict!r}")
         if not isinstance(rewards, Rewards):
@@ -427,7 +432,7 @@ class GridEnv:
         wc = (cols[:, None] + win)[:, None, :]                         # (n, 1, V)
         agents = np.zeros(self._obstacles_padded.shape, dtype=bool)
         agents[rows + r, cols + r] = True
-        obs = np.empty((n, 6, V, V), dtype=bool)
+        obs = np.empty((n, OBS_CHANNELS, V, V), dtype=bool)
         obs[:, 0] = agents[wr, wc]
         obs[:, 0, r, r] = False                                        # not itself
         obs[:, 1] = self._obstacles_padded[wr, wc]
@@ -720,16 +725,23 @@ def render(env: GridEnv, ax=None, *, show_goals: bool = True, title: str | None 
     return ax
 
 
-def main(argv=None):
+def build_parser() -> argparse.ArgumentParser:
+    """env.py's command line (the parser walk of tests/test_bad_inputs.py reads it)."""
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
     ts = sub.add_parser("testsets", help="regenerate the shipped test sets from their seeds")
     ts.add_argument("--out", default=str(TESTSET_DIR), help="folder for the npz files")
     pic = sub.add_parser("picture", help="render instance 0 of a shipped test set to a PNG")
-    pic.add_argument("--size", type=int, default=40)
-    pic.add_argument("--agents", type=int, default=16)
+    pic.add_argument("--size", type=int, default=40, choices=sorted(TESTSET_AGENTS))
+    pic.add_argument("--agents", type=int, default=16,
+                     choices=sorted({n for ns in TESTSET_AGENTS.values() for n in ns}))
     pic.add_argument("--out", default="docs/state.png")
+    return parser
+
+
+def main(argv=None):
+    parser = build_parser()
     args = parser.parse_args(argv)
     if not args.out.strip():
         parser.error("--out must name a " + ("folder" if args.command == "testsets" else "file"))

@@ -403,8 +403,11 @@ def print_table(rows, title):
         print(table_row(r))
 
 
-def at_least(low: int):
-    """An argparse type: an integer >= low."""
+def at_least(low: int, limit: str):
+    """An argparse type: an integer from `low` to model.LIMITS[limit], the one table of
+    bounds, so a huge count is refused before any work."""
+    high = LIMITS[limit]
+
     def integer(text: str) -> int:
         try:
             value = int(text)
@@ -412,17 +415,16 @@ def at_least(low: int):
             value = None
         if value is None or value < low:
             raise argparse.ArgumentTypeError(f"must be an integer >= {low}, got {text!r}")
+        if value > high:
+            raise argparse.ArgumentTypeError(f"must be <= {high} on this machine, got {text!r}")
         return value
+    integer.bounds = (low, high)
     return integer
 
 
 def threads(text: str) -> int:
     """An argparse type: a torch thread count, 1 to 4x this machine's cores."""
-    value = at_least(1)(text)
-    if value > LIMITS["threads"]:
-        raise argparse.ArgumentTypeError(f"must be <= {LIMITS['threads']} on this machine, "
-                                         f"got {value}")
-    return value
+    return at_least(1, "threads")(text)
 
 
 def number(low: float = -math.inf, high: float = math.inf):
@@ -438,6 +440,7 @@ def number(low: float = -math.inf, high: float = math.inf):
             wanted = f"a finite number {bounds}".strip()
             raise argparse.ArgumentTypeError(f"must be {wanted}, got {text!r}")
         return value
+    real.bounds = (low, high)
     return real
 
 
@@ -462,21 +465,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--instances", nargs="+", help="npz instance files (default: shipped sets)")
     p.add_argument("--sizes", nargs="+", type=int, default=[40], choices=[40, 80],
                    help="which shipped sets when --instances is not given [40]")
-    p.add_argument("--random", nargs=2, type=at_least(1), action="append",
+    p.add_argument("--random", nargs=2, type=at_least(1, "max_agents"), action="append",
                    metavar=("SIZE", "AGENTS"),
                    help="instead, 200 fresh instances of this size and agent count at density "
                         "0.3 (seeded by --seed); may be repeated")
-    p.add_argument("--seed", type=at_least(0), default=1,
+    p.add_argument("--seed", type=at_least(0, "seed"), default=1,
                    help="seed of --random instances and of the protocol's random draws "
                         "(--epsilon, --escape, --random-ties) [1]")
-    p.add_argument("--max-steps", type=at_least(1),
+    p.add_argument("--max-steps", type=at_least(1, "episode_steps"),
                    help="step limit (default 256 on 40x40, 386 on 80x80)")
     p.add_argument("--conflict", choices=env.CONFLICT_RULES, default="paper")
-    p.add_argument("--limit", type=at_least(1), help="only the first N instances of each file")
-    p.add_argument("--epsilon", type=float, default=0.0,
+    p.add_argument("--limit", type=at_least(1, "instances"), help="only the first N instances of each file")
+    p.add_argument("--epsilon", type=number(0, 1), default=0.0,
                    help="a diagnostic, not the test protocol: each agent acts at random with this "
                         "probability (seeded by --seed) [0]")
-    p.add_argument("--escape", type=at_least(0), default=0, metavar="K",
+    p.add_argument("--escape", type=at_least(0, "actor_escape"), default=0, metavar="K",
                    help="a separately labelled protocol, not the test protocol: an agent off its "
                         "goal that has not moved for K steps acts at random until it moves "
                         "(the stall escape; its own history only) [0: off]")
@@ -485,7 +488,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--precision", choices=PRECISIONS, default="auto",
                    help="the encoder's arithmetic: auto (bf16 only where this CPU or GPU runs it "
                         "natively), float32 or bf16; a policy file does not choose it [auto]")
-    p.add_argument("--threads", type=at_least(1), default=1,
+    p.add_argument("--threads", type=threads, default=1,
                    help="torch threads; 1 is fastest on a 2-core machine, busy or idle "
                         "(benchmarks/eval_threads.py) [1]")
     p.add_argument("--json", help="write the results here")
@@ -493,7 +496,7 @@ def build_parser() -> argparse.ArgumentParser:
                                  "instance file under this policy and each --versus, side by side")
     p.add_argument("--versus", action="append", metavar="POLICY",
                    help="with --gif: another checkpoint, or greedy / pibt; may be repeated")
-    p.add_argument("--index", type=at_least(0), default=0, help="with --gif: which instance [0]")
+    p.add_argument("--index", type=at_least(0, "instances"), default=0, help="with --gif: which instance [0]")
     return p
 
 
@@ -502,8 +505,6 @@ def _main(argv=None):
     args = p.parse_args(argv)
     if args.versus and not args.gif:
         p.error("--versus goes with --gif")
-    if not 0 <= args.epsilon <= 1:
-        p.error(f"--epsilon must be in [0, 1], got {args.epsilon}")
     for size, agents in args.random or []:
         if size > env.MAX_MAP_SIDE or agents > env.MAX_AGENTS:
             p.error(f"--random {size} {agents}: at most {env.MAX_MAP_SIDE} for SIZE and "
@@ -511,11 +512,6 @@ def _main(argv=None):
         if 2 * agents > size * size:
             p.error(f"--random {size} {agents}: {agents} agents need {2 * agents} cells for their "
                     f"starts and goals, a {size}x{size} map has {size * size}")
-    if args.max_steps is not None and args.max_steps > LIMITS["episode_steps"]:
-        p.error(f"--max-steps must be <= {LIMITS['episode_steps']} (the test protocol's limit "
-                f"is 256), got {args.max_steps}")
-    if args.threads > LIMITS["threads"]:
-        p.error(f"--threads must be <= {LIMITS['threads']} on this machine")
     if args.random:
         jobs = [(f"random_{s}x{s}_{n}agents_seed{args.seed}", (s, n)) for s, n in args.random]
     else:

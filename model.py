@@ -31,6 +31,7 @@ from torch import nn
 from torch.nn import functional as F
 
 import cors
+import env
 from run_folder import one_line
 
 NUM_ACTIONS = 5
@@ -248,14 +249,19 @@ def policy_state(net: Network, config: dict, counters: dict) -> dict:
             "model": net.state_dict(), "config": config, "counters": counters}
 
 
-# Sizes above these refuse with a line instead of a MemoryError or a crash.
+# Sizes above these refuse with a line instead of a MemoryError or a crash: the one table of
+# bounds, for the config, for loaded checkpoints and for every command line's counts
+# (evaluate.at_least names an entry).
 LIMITS = dict(threads=4 * (os.cpu_count() or 1), channels=1024, hidden=4096, batch_size=16384,
               val_size=1024, max_size=1024, start_size=1024, val_instances=10_000, num_envs=4096,
               seq_len=4096, burn_in=4096, episode_steps=100_000, buffer_agent_steps=10 ** 8,
               agent_steps_per_update=10 ** 7, unlock_window=10 ** 6, max_agents=4096,
               start_agents=4096, n_step=4096, val_steps=100_000, updates=10 ** 9,
               target_every=10 ** 9, size_step=1024, actor_escape=100_000, log_every=10 ** 9,
-              checkpoint_every=10 ** 9, eval_every=10 ** 9)
+              checkpoint_every=10 ** 9, eval_every=10 ** 9,
+              instances=100_000, reps=1000, iterations=1000, seed=2 ** 63 - 1,
+              seeds=1000, study_seed=10 ** 6, heads=64, head_dim=1024, comm_rounds=64,
+              comm_agents=64)
 VALIDATION_CELLS = 10 ** 8
 """validation holds val_instances x len(val_agents) maps of val_size^2 cells at once"""
 
@@ -265,7 +271,7 @@ def check_limits(values: dict):
     seeds must fit torch's 64 bits; agents must fit the maps (2 free cells
     each: --max-agents on a --start-size map at the densest density, 0.5,
     --val-agents on a --val-size map at the test density, 0.3)."""
-    bounds = {**LIMITS, "seed": 2 ** 63 - 1, "val_seed": 2 ** 63 - 1}
+    bounds = {**LIMITS, "val_seed": LIMITS["seed"]}
     for name, bound in bounds.items():
         value = values.get(name)
         if isinstance(value, (int, float)) and value > bound:
@@ -397,6 +403,14 @@ def _check_schema(path, state: dict):
                              "the run that wrote it diverged")
 
 
+def _memory_bytes() -> int:
+    """This machine's physical memory (64 GB where the system does not say)."""
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return 64 * 10 ** 9
+
+
 def load_checkpoint(path, expect_format: str | None = CHECKPOINT_FORMAT) -> dict:
     """A checkpoint or (`expect_format=None`) either file, with a one-line
     error for anything else. Loaded with torch's weights-only unpickler and
@@ -404,6 +418,10 @@ def load_checkpoint(path, expect_format: str | None = CHECKPOINT_FORMAT) -> dict
     is refused, never unpickled further; then its entries are checked against
     its format's schema and its weights must be finite."""
     path = regular_file(path)
+    size, memory = path.stat().st_size, _memory_bytes()
+    if size > memory // 2:
+        raise ValueError(f"{path}: {size / 1e9:.1f} GB, more than half of this machine's "
+                         f"{memory / 1e9:.1f} GB of memory: refused before it is read")
     try:
         with torch.serialization.safe_globals(_numpy_globals()), warnings.catch_warnings():
             warnings.simplefilter("ignore")   # torch's notes on a foreign pickle: one line only
@@ -430,12 +448,56 @@ def check_run_config(path, config: dict):
         raise ValueError(f"{path}: its config's alpha must be a number in [0, 1], got {alpha!r}")
 
 
-def load_policy(path, device="cpu", check_config=None, precision: str = "auto") -> tuple:
+def _declared_network(path, model_config: dict, expect: ModelConfig | None) -> ModelConfig:
+    """A file's model config as a ModelConfig, within LIMITS, reading env's view and equal
+    to `expect` where given; else one line naming the file and the field."""
+    fields = {f.name: f.type for f in dataclasses.fields(ModelConfig)}
+    try:
+        check_limits(model_config)
+        for k, v in model_config.items():
+            if k not in fields or not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise TypeError(f"model_config[{k!r}] = {v!r}")
+        declared = ModelConfig(**model_config)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{path}: its model config is refused ({one_line(err)})") from None
+    for name, need in (("obs_radius", env.OBS_RADIUS), ("obs_channels", env.OBS_CHANNELS)):
+        if getattr(declared, name) != need:
+            raise ValueError(f"{path}: its model_config.{name} is {getattr(declared, name)}, "
+                             f"but the environment's view has {need} (env.OBS_RADIUS, "
+                             "OBS_CHANNELS): its network cannot read these observations")
+    if expect is not None and declared != expect:
+        diff = [f"{f} {getattr(declared, f)} (this run: {getattr(expect, f)})" for f in fields
+                if getattr(declared, f) != getattr(expect, f)]
+        raise ValueError(f"{path}: its network differs from this run's: model_config."
+                         + ", ".join(diff))
+    return declared
+
+
+def _check_shapes(path, weights: dict, declared: ModelConfig) -> None:
+    """The file's weights against the shapes its declared network has (built on torch's meta
+    device: no memory), naming the first weight that differs."""
+    with torch.device("meta"):
+        shapes = {k: tuple(v.shape) for k, v in Network(declared).state_dict().items()}
+    missing, extra = sorted(set(shapes) - set(weights)), sorted(set(weights) - set(shapes))
+    if missing or extra:
+        raise ValueError(f"{path}: its weights do not fit its own model config ("
+                         + (f"missing {missing[0]}" if missing else f"unexpected {extra[0]}")
+                         + f"{f' and {len(missing) + len(extra) - 1} more' if len(missing) + len(extra) > 1 else ''})")
+    for k, shape in shapes.items():
+        if tuple(weights[k].shape) != shape:
+            raise ValueError(f"{path}: its weight {k} has shape {tuple(weights[k].shape)}, but "
+                             f"its model config ({declared}) needs {shape}")
+
+
+def load_policy(path, device="cpu", check_config=None, precision: str = "auto",
+                expect: ModelConfig | None = None) -> tuple:
     """(Network in eval mode, the training config it was saved with, a dict)
     from policy.pt or checkpoint.pt; config.Config.from_dict makes it a Config.
     The encoder runs at `precision` (resolve_precision), whatever the file was trained at.
     Its config is checked by `check_config(config)` when given (train passes
-    Config.from_dict(...).check), else by check_run_config."""
+    Config.from_dict(...).check), else by check_run_config. Its declared network is checked
+    before any weight is built: against model.LIMITS, the environment's view, `expect` (the
+    network this run needs, where given) and the shapes of its own weights."""
     state = load_checkpoint(path, expect_format=None)
     config = state["config"]
     if state["format"] == POLICY_FORMAT:
@@ -451,13 +513,10 @@ def load_policy(path, device="cpu", check_config=None, precision: str = "auto") 
         (check_config or (lambda c: check_run_config(path, c)))(config)
     except (ValueError, TypeError) as err:
         raise ValueError(f"{path}: its stored config is refused ({one_line(err)})") from None
+    declared = _declared_network(path, model_config, expect)
+    _check_shapes(path, weights, declared)
+    net = Network(declared)
     try:
-        check_limits(model_config)
-        fields = {f.name: f.type for f in dataclasses.fields(ModelConfig)}
-        for k, v in model_config.items():
-            if k not in fields or not isinstance(v, bool if fields[k] == "bool" else int):
-                raise TypeError(f"model_config[{k!r}] = {v!r}")
-        net = Network(ModelConfig(**model_config))
         net.load_state_dict(weights)
     except (TypeError, RuntimeError, KeyError, ValueError) as err:
         raise ValueError(f"{path}: its weights do not fit its own model config "

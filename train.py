@@ -600,10 +600,8 @@ def initial_network(cfg: Config, device, init: bool = True) -> Network:
     of the policy in cfg.init when it names one (same architecture)."""
     net = Network(cfg.model_config()).to(device)
     if init and cfg.init:
-        source, _ = load_policy(cfg.init, check_config=lambda d: Config.from_dict(d).check())
-        if source.config != net.config:
-            raise ValueError(f"--init {cfg.init}: its network {source.config} differs from this "
-                             f"run's {net.config}")
+        source, _ = load_policy(cfg.init, check_config=lambda d: Config.from_dict(d).check(),
+                                expect=net.config)
         net.load_state_dict(source.state_dict())
     return net
 

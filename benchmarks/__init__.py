@@ -15,9 +15,9 @@ from evaluate import at_least, threads  # noqa: F401 -- threads: the benchmarks'
 from model import cpu_description
 
 
-def count(low: int = 1):
-    """An argparse type: an integer >= `low` (evaluate.py's rule)."""
-    return at_least(low)
+def count(limit: str, low: int = 1):
+    """An argparse type: an integer from `low` to model.LIMITS[limit] (evaluate.py's rule)."""
+    return at_least(low, limit)
 
 
 def machine_line() -> str:

@@ -44,10 +44,16 @@ def measure(size, n, episodes, steps):
     return statistics.median(resets), statistics.median(step_times), statistics.median(term_times)
 
 
-def main(argv=None):
+def build_parser() -> argparse.ArgumentParser:
+    """env_speed.py's command line (the parser walk of tests/test_bad_inputs.py reads it)."""
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--episodes", type=count(1), default=5)
-    p.add_argument("--steps", type=count(1), default=100)
+    p.add_argument("--episodes", type=count("instances"), default=5)
+    p.add_argument("--steps", type=count("episode_steps"), default=100)
+    return p
+
+
+def main(argv=None):
+    p = build_parser()
     args = p.parse_args(argv)
     print(machine_line() + " (no network here: numpy only)")
     print(f"{'map':>6} {'agents':>6} {'reset ms':>9} {'step ms':>8} {'steps/s':>8} "

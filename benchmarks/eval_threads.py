@@ -37,11 +37,17 @@ def timed(threads: int, limit: int) -> float:
     return time.perf_counter() - t0
 
 
-def main(argv=None):
+def build_parser() -> argparse.ArgumentParser:
+    """eval_threads.py's command line (the parser walk of tests/test_bad_inputs.py reads it)."""
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--limit", type=count(1), default=20)
-    p.add_argument("--reps", type=count(1), default=2)
+    p.add_argument("--limit", type=count("instances"), default=20)
+    p.add_argument("--reps", type=count("reps"), default=2)
+    return p
+
+
+def main(argv=None):
+    p = build_parser()
     args = p.parse_args(argv)
     print(machine_line())
     print(f"evaluate.py --limit {args.limit} (shipped policy, 40x40 sets, encoder "

@@ -71,15 +71,21 @@ def dhc_style_update(net, target, opt, batch=192, agents=10, steps=16, forward=2
     return batch
 
 
-def main(argv=None):
+def build_parser() -> argparse.ArgumentParser:
+    """train_speed.py's command line (the parser walk of tests/test_bad_inputs.py reads it)."""
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--sizes", nargs="+", default=["cpu", "paper"], choices=list(SIZES))
     p.add_argument("--precisions", nargs="+", default=["auto"], choices=PRECISIONS,
                    help="encoder precisions to time; auto: bf16 only where native [auto]")
-    p.add_argument("--reps", type=count(1), default=3)
+    p.add_argument("--reps", type=count("reps"), default=3)
     p.add_argument("--threads", type=threads, default=1)
     p.add_argument("--no-dhc", action="store_true", help="skip the DHC-style column (slow)")
+    return p
+
+
+def main(argv=None):
+    p = build_parser()
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     print(machine_line() + f"; {args.threads} torch thread(s)")

@@ -27,7 +27,8 @@ import evaluate
 import model
 import run_folder
 import train
-from experiments.runner import ROOT, cli, distinct, no_arguments, plain_name, train_run
+from experiments.runner import (ROOT, cli, distinct, no_arguments, plain_name, seeds_arg,
+                               train_run)
 from experiments.stats import paired, wilson
 from run_folder import copy_atomic, write_csv_atomic
 
@@ -214,10 +215,10 @@ def main(argv):
         no_arguments(rest, cmd)
     distinct(rest[1:] if cmd == "run" else rest, "seed" if cmd == "run" else "name")
     if cmd == "run":
-        if len(rest) < 2 or rest[0] not in ARMS or not all(s.isdigit() for s in rest[1:]):
+        if len(rest) < 2 or rest[0] not in ARMS:
             sys.exit(f"usage: run ARM SEED [SEED ...], ARM one of {sorted(ARMS)}")
-        for seed in rest[1:]:
-            run(rest[0], int(seed))
+        for seed in seeds_arg(",".join(rest[1:]), "SEED"):
+            run(rest[0], seed)
     elif cmd == "evaluate":
         names = [plain_name(n, "evaluate NAME") for n in rest] or [
             f"{a}_s{s}" for a, s in finished_runs()]

@@ -29,7 +29,7 @@ import evaluate
 import model
 import run_folder
 import train
-from experiments.runner import ROOT, claim, cli, distinct
+from experiments.runner import ROOT, claim, cli, distinct, number_arg, seeds_arg
 
 RESULTS = ROOT / "results" / "fig4"
 WARM_START = ROOT / "checkpoints" / "cpu_max.pt"
@@ -211,12 +211,13 @@ def read(path) -> dict:
 def main(argv: list):
     args = argv
     distinct(args[2:] if args[:1] != ["own"] else args[3:], "seed")
+    alpha = evaluate.number(0, 1)
     if len(args) >= 3 and args[0] in ("twins", "twins-fresh"):
-        for s in args[2:]:
-            twins(float(args[1]), int(s), fresh=args[0] == "twins-fresh")
+        for s in seeds_arg(",".join(args[2:]), "SEED"):
+            twins(number_arg("ALPHA", args[1], alpha), s, fresh=args[0] == "twins-fresh")
     elif len(args) >= 4 and args[0] == "own" and args[2] in ("average", "max", "none"):
-        for s in args[3:]:
-            own(float(args[1]), args[2], int(s))
+        for s in seeds_arg(",".join(args[3:]), "SEED"):
+            own(number_arg("ALPHA", args[1], alpha), args[2], s)
     else:
         sys.exit(__doc__)
 

@@ -48,13 +48,19 @@ def agreement(net, agents: int, instances: int, seed: int = 4242) -> dict:
                 crowded_steps=len(agree[True]), alone_steps=len(agree[False]))
 
 
-def main(argv=None):
+def build_parser() -> argparse.ArgumentParser:
+    """prior_agreement.py's command line (the parser walk of tests/test_bad_inputs.py reads it)."""
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("policy")
-    p.add_argument("--agents", nargs="+", type=evaluate.at_least(1), default=[4, 16])
-    p.add_argument("--instances", type=evaluate.at_least(1), default=30)
+    p.add_argument("--agents", nargs="+", type=evaluate.at_least(1, "max_agents"), default=[4, 16])
+    p.add_argument("--instances", type=evaluate.at_least(1, "instances"), default=30)
     p.add_argument("--threads", type=evaluate.threads, default=1)
+    return p
+
+
+def main(argv=None):
+    p = build_parser()
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     for n in args.agents:

@@ -2,6 +2,7 @@
 (a fresh process per run, as a user would start it), its run folder under
 runs/ (git-ignored), its log.csv copied into results/ so the numbers outlive
 the folder."""
+import argparse
 import os
 import re
 import shutil
@@ -165,26 +166,26 @@ def env_switch(name: str, default: bool = False) -> bool:
     raise ValueError(f"{name}={os.environ[name]!r}: use 1/true/yes/on or 0/false/no/off")
 
 
-MAX_SEEDS, MAX_SEED = 1000, 10 ** 6
+MAX_SEEDS, MAX_SEED = model.LIMITS["seeds"], model.LIMITS["study_seed"]
 """--seeds' bounds: a study runs tens of seeds; checked before a range is built"""
 
 
-def seeds_arg(text: str) -> list:
+def seeds_arg(text: str, what: str = "--seeds") -> list:
     """'0-9' or '0,3,5' -> a list of distinct seeds, as --seeds takes them (bounded before
     a range is built: at most MAX_SEEDS, each <= MAX_SEED)."""
     try:
         ends = [int(x) for x in text.split("-")] if "-" in text else None
         listed = None if ends else [int(x) for x in text.split(",")]
     except ValueError:
-        raise ValueError(f"--seeds must look like 0-9 or 0,3,5, got {text!r}") from None
+        raise ValueError(f"{what} must look like 0-9 or 0,3,5, got {text!r}") from None
     if ends is not None and len(ends) != 2:
-        raise ValueError(f"--seeds must look like 0-9 or 0,3,5, got {text!r}")
+        raise ValueError(f"{what} must look like 0-9 or 0,3,5, got {text!r}")
     if ends and (ends[1] - ends[0] >= MAX_SEEDS or ends[1] > MAX_SEED) or listed and (
             len(listed) > MAX_SEEDS or max(listed) > MAX_SEED):
-        raise ValueError(f"--seeds {text!r}: at most {MAX_SEEDS} seeds, each <= {MAX_SEED}")
+        raise ValueError(f"{what} {text!r}: at most {MAX_SEEDS} seeds, each <= {MAX_SEED}")
     seeds = list(range(ends[0], ends[1] + 1)) if ends else listed
     if not seeds or len(set(seeds)) < len(seeds) or min(seeds) < 0:
-        raise ValueError(f"--seeds {text!r}: need distinct seeds >= 0, low-high with low <= high")
+        raise ValueError(f"{what} {text!r}: need distinct seeds >= 0, low-high with low <= high")
     return seeds
 
 
@@ -200,6 +201,16 @@ def no_arguments(argv: list, command: str) -> None:
     """Refuse what follows a command that takes no argument (it would be ignored)."""
     if argv:
         raise ValueError(f"`{command}` takes no argument, got {' '.join(argv)!r}")
+
+
+def number_arg(what: str, text: str, kind):
+    """`text` through one of evaluate's argparse types (`at_least`, `number`: the bounds of
+    model.LIMITS, the one table) for a hand-written command line; a refusal is one line
+    naming `what`."""
+    try:
+        return kind(text)
+    except argparse.ArgumentTypeError as err:
+        raise ValueError(f"{what}: {err}") from None
 
 
 def take_option(argv: list, flag: str) -> tuple:

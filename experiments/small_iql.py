@@ -33,6 +33,7 @@ import model
 import run_folder
 from experiments import stats
 from experiments.runner import (ROOT, SMALL_MAP_PRECISION, cli, distinct, no_arguments,
+                               number_arg,
                                small_map_policy, split_seeds,
                                take_option, train_run)
 
@@ -446,13 +447,12 @@ def main(argv: list):
         return compare(*names, only=seeds if "--seeds" in argv else None)
     if argv[:1] == ["fresh"]:
         rest, numbers = argv[1:], {"--instance-seed": FRESH_SEED, "--instances": 500}
+        kinds = {"--instance-seed": evaluate.at_least(0, "seed"),
+                 "--instances": evaluate.at_least(1, "instances")}
         for flag in numbers:
             rest, value = take_option(rest, flag)
             if value is not None:
-                if not value.isdigit() or not 1 <= int(value) <= 100_000:
-                    raise ValueError(f"{flag} needs a whole number from 1 to 100000, e.g. "
-                                     f"{numbers[flag]}")
-                numbers[flag] = int(value)
+                numbers[flag] = number_arg(flag, value, kinds[flag])
         names, seeds = split_seeds(rest)
         if len(names) != 1 or names[0] not in RUNS:
             sys.exit("usage: python -m experiments.small_iql fresh NAME [--seeds 0-5] "

@@ -100,22 +100,28 @@ def tune(init: str, alpha: float = 0.0, iterations: int = 4, updates: int = 100,
     return rows
 
 
-def main(argv=None):
+def build_parser() -> argparse.ArgumentParser:
+    """tune_alpha.py's command line (the parser walk of tests/test_bad_inputs.py reads it)."""
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--init", required=True, help="policy.pt to start from (e.g. a DHC policy)")
     p.add_argument("--alpha", type=evaluate.number(0, 1), default=0.0, help="starting alpha [0]")
-    p.add_argument("--iterations", type=evaluate.at_least(1), default=4)
-    p.add_argument("--updates", type=evaluate.at_least(1), default=100,
+    p.add_argument("--iterations", type=evaluate.at_least(1, "iterations"), default=4)
+    p.add_argument("--updates", type=evaluate.at_least(1, "updates"), default=100,
                    help="learner updates per fine-tune [100]")
     p.add_argument("--eps", type=evaluate.number(0, 1), default=0.05, help="u is drawn from [-eps, eps] [0.05]")
-    p.add_argument("--step", type=evaluate.number(0), default=0.01, help="alpha += step * dJ/dalpha [0.01]")
+    p.add_argument("--step", type=evaluate.number(0, 100), default=0.01, help="alpha += step * dJ/dalpha [0.01]")
     p.add_argument("--max-move", type=evaluate.number(0, 1), default=0.05, help="cap on one move of alpha")
-    p.add_argument("--tol", type=evaluate.number(0), default=0.002, help="stop when alpha moves less")
-    p.add_argument("--seed", type=evaluate.at_least(0), default=0)
-    p.add_argument("--workers", type=evaluate.at_least(1), default=2)
+    p.add_argument("--tol", type=evaluate.number(0, 1), default=0.002, help="stop when alpha moves less")
+    p.add_argument("--seed", type=evaluate.at_least(0, "seed"), default=0)
+    p.add_argument("--workers", type=evaluate.threads, default=2)
     p.add_argument("--out", default="runs/tune_alpha", help="folder of the fine-tuning runs")
     p.add_argument("--csv", default="results/alpha_tuning.csv")
+    return p
+
+
+def main(argv=None):
+    p = build_parser()
     args = p.parse_args(argv)
     try:
         if Path(args.out).exists():

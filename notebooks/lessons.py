@@ -907,10 +907,8 @@ def ladder_figure(names=("base", "act64", "act16", "act16-lr-4000", "target10", 
 
 # ============================================================== the stored pictures
 
-def main(argv=None):
-    import json
-
-    from experiments import fig4
+def build_parser() -> argparse.ArgumentParser:
+    """lessons.py's command line (the parser walk of tests/test_bad_inputs.py reads it)."""
     import model
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -919,6 +917,15 @@ def main(argv=None):
     parser.add_argument("--precision", default="float32", choices=model.PRECISIONS,
                         help="the encoder's precision for the GIF's policies: float32, the same "
                              "GIF on every CPU (model.resolve_precision)")
+    return parser
+
+
+def main(argv=None):
+    import json
+
+    from experiments import fig4
+    import model
+    parser = build_parser()
     args = parser.parse_args(argv)
     which = args.which or ["loss", "results", "gif"]
     if set(which) - {"loss", "results", "gif"}:

@@ -354,9 +354,10 @@ EVALUATE_19 = [
     ("--policy greedy --json {b}/nope/", "is a folder"),
     ("--policy greedy --json {b}", "is a folder"),
     ("--policy greedy --gif {b}/x.png", "must end in .gif"),
-    ("--random 100000 1", "at most 1024 for SIZE"),
-    ("--random 40 5000", "4096 for AGENTS"),
-    ("--threads 100000", "--threads must be <="),
+    ("--random 100000 1", "--random: must be <= 4096"),
+    ("--random 2000 1", "at most 1024 for SIZE"),
+    ("--random 40 5000", "--random: must be <= 4096"),
+    ("--threads 100000", "--threads: must be <="),
 ]
 TRAIN_19 = [
     *[(f"--resume {{b}}/run_{n}", f"checkpoint.pt {PAYLOAD}") for n in ("system.pt", "raw.pkl",
@@ -783,9 +784,116 @@ def test_every_numeric_train_flag_is_bounded_before_any_work(capsys):
             assert math.isfinite(number) and (abs(number) < 1e9 or bounded), (flag, value)
 
 
+def _parsers():
+    """Every argparse entry point but train.py (walked above through its Config), each
+    subcommand's parser on its own: (name, parser)."""
+    import argparse
+    import importlib
+    import sys
+    from conftest import ROOT
+    sys.path.insert(0, str(ROOT / "notebooks"))
+    names = ["evaluate", "env", "benchmarks.env_speed", "benchmarks.eval_threads",
+             "benchmarks.train_speed", "experiments.tune_alpha", "experiments.prior_agreement",
+             "lessons"]
+    for name in names:
+        todo = [(name, importlib.import_module(name).build_parser())]
+        while todo:
+            label, parser = todo.pop()
+            yield label, parser
+            for action in parser._actions:
+                if isinstance(action, argparse._SubParsersAction):
+                    todo += [(f"{label} {cmd}", sub) for cmd, sub in action.choices.items()]
+
+
+def test_every_entry_points_numeric_flags_are_bounded_before_any_work():
+    """issue 41, item 3: every numeric flag of every argparse entry point at 0, -1, huge,
+    nan, inf and a non-number. Its type (evaluate.at_least / number, bounded by model.LIMITS,
+    or a list of choices) either refuses the value with one line, or accepts it within its
+    bounds; huge, nan and text never pass, except a seed (2^63 - 1)."""
+    import argparse
+    import math
+    walked = 0
+    for label, parser in _parsers():
+        for action in parser._actions:
+            kind = action.type
+            if kind is None or kind is str or action.dest == "help":
+                continue
+            if kind in (int, float):
+                assert action.choices, f"{label} {action.option_strings}: a bare {kind.__name__} " \
+                    "without bounds; use evaluate.at_least / number or choices"
+            walked += 1
+            for value in NUMBERS:
+                try:
+                    got = kind(value)
+                except (argparse.ArgumentTypeError, ValueError, TypeError) as err:
+                    assert "\n" not in str(err), (label, action.dest, value)
+                    continue
+                if action.choices is not None:
+                    if got not in action.choices:
+                        continue
+                    assert got in action.choices
+                    continue
+                low, high = kind.bounds
+                assert math.isfinite(got) and low <= got <= high, (label, action.dest, value)
+                assert abs(got) < 1e9 or high == model.LIMITS["seed"], (label, action.dest, value)
+    assert walked >= 25
+
+
+class _Accepted(Exception):
+    """raised by a patched command in place of its work: the line was accepted"""
+
+
+HAND_WRITTEN = [
+    ("coop", "fresh", ["fresh", "none", "--seeds", "{}"]),
+    ("coop", "run_study", ["bay", "none", "--seeds", "{}"]),
+    ("coop", "pilot", ["pilot", "none", "--seeds", "{}"]),
+    ("small_iql", "fresh", ["fresh", "base", "--instances", "{}"]),
+    ("small_iql", "fresh", ["fresh", "base", "--instance-seed", "{}"], model.LIMITS["seed"]),
+    ("small_iql", "run", ["run", "base", "--seeds", "{}"]),
+    ("small_iql", "compare", ["compare", "base", "base", "--seeds", "{}"]),
+    ("cors_vs_dhc", "run", ["run", "none", "{}"]),
+    ("fig4", "twins", ["twins", "{}", "0"]),
+    ("fig4", "twins", ["twins", "0.5", "{}"]),
+    ("fig4", "own", ["own", "{}", "max", "0"]),
+    ("fig4", "own", ["own", "0.5", "max", "{}"]),
+]
+"""the experiments' hand-written command lines, every numeric argument (the other experiment
+commands take names only), with the bound a value must keep (10^6 where not given)"""
+
+
+@pytest.mark.parametrize("module, work, template, high",
+                         [(*case, 10 ** 6)[:4] for case in HAND_WRITTEN])
+def test_every_hand_written_numeric_argument_is_bounded(module, work, template, high,
+                                                         monkeypatch):
+    """The same walk over the experiments' own command lines (runner.seeds_arg, number_arg):
+    a value is refused with one line, or reaches the command's work within its bounds."""
+    import importlib
+    import math
+    mod = importlib.import_module(f"experiments.{module}")
+
+    def accepted(*args, **kwargs):
+        raise _Accepted(args, kwargs)
+    monkeypatch.setattr(mod, work, accepted)
+    for value in NUMBERS:
+        argv = [a.format(value) for a in template]
+        try:
+            mod.main(argv)
+        except _Accepted as took:
+            numbers = [v for v in list(took.args[0]) + list(took.args[1].values())
+                       if isinstance(v, (int, float)) and not isinstance(v, bool)]
+            assert value in ("0", "-1") or math.isfinite(float(value)) and float(value) <= high, \
+                (argv, took.args)
+            assert all(math.isfinite(v) and 0 <= v <= high for v in numbers), (argv, numbers)
+        except (ValueError, SystemExit) as err:
+            assert "\n" not in str(err) or "usage" in str(err).lower() or err.args and \
+                str(err.args[0]).startswith(mod.__doc__[:20]), (argv, err)
+        else:
+            raise AssertionError(f"{argv}: neither refused nor its work reached")
+
+
 @pytest.mark.parametrize("argv, message", [
     (["coop", "fresh", "none", "--seeds", "0-999999999"], "at most 1000 seeds"),
-    (["small_iql", "fresh", "base", "--instances", "100000000"], "from 1 to 100000"),
+    (["small_iql", "fresh", "base", "--instances", "100000000"], "must be <= 100000"),
 ])
 def test_experiment_counts_are_bounded_before_any_work(argv, message, capsys):
     import importlib
@@ -827,3 +935,48 @@ def test_a_disk_without_room_for_the_checkpoint_is_refused_at_the_start(tmp_path
     with pytest.raises(OSError, match=r"1 MB free on its disk, and a checkpoint of this run"):
         T.train(T.make_config("smoke"), out=tmp_path / "run", progress=False, echo=lambda s: None)
     assert not (tmp_path / "run").exists()
+
+
+def test_a_policys_declared_network_is_checked_before_any_weight_is_built(tmp_path, monkeypatch):
+    """issue 41, item 4: a policy file's declared network against the environment's view,
+    this run's network, model.LIMITS and its own weights' shapes, each refusal naming the
+    file and the field; a file too big for memory is refused before it is read."""
+    net = T.initial_network(T.make_config("smoke"), "cpu")
+    cfg = dataclasses.asdict(T.make_config("smoke"))
+    state = model.policy_state(net, cfg, {})
+    narrow = model.Network(dataclasses.replace(net.config, obs_radius=3))
+    cases = {
+        "radius.pt": (model.policy_state(narrow, cfg, {}), r"model_config.obs_radius is 3, but "
+                      r"the environment's view has 4"),
+        "heads.pt": ({**state, "model_config": {**state["model_config"], "heads": 10 ** 6}},
+                     r"heads.pt: its model config is refused \(--heads must be <= 64"),
+        "zero.pt": ({**state, "model_config": {**state["model_config"], "comm_agents": 0}},
+                    r"zero.pt: its model config is refused \(model_config\['comm_agents'\] = 0"),
+        "shape.pt": ({**state, "model": {**state["model"],
+                                         "advantage.bias": torch.zeros(7)}},
+                     r"shape.pt: its weight advantage.bias has shape \(7,\), but its model "
+                     r"config .* needs \(5,\)"),
+        "missing.pt": ({**state, "model": {k: v for k, v in state["model"].items()
+                                           if k != "query.weight"}},
+                       r"missing.pt: its weights do not fit its own model config \(missing "
+                       r"query.weight\)"),
+    }
+    built = []
+    real = model.Network.__init__
+    monkeypatch.setattr(model.Network, "__init__",
+                        lambda self, *a, **k: (built.append(torch.get_default_device()),
+                                               real(self, *a, **k))[1])
+    for name, (content, message) in cases.items():
+        torch.save(content, tmp_path / name)
+        built.clear()
+        with pytest.raises(ValueError, match=message):
+            model.load_policy(tmp_path / name)
+        assert all(d.type == "meta" for d in built), (name, built)   # no real weights built
+    torch.save(state, tmp_path / "good.pt")
+    with pytest.raises(ValueError, match=r"good.pt: its network differs from this run's: "
+                                         r"model_config.channels 8 \(this run: 64\)"):
+        model.load_policy(tmp_path / "good.pt",
+                          expect=dataclasses.replace(net.config, channels=64))
+    monkeypatch.setattr(model, "_memory_bytes", lambda: 10 ** 5)
+    with pytest.raises(ValueError, match=r"good.pt: .* GB, more than half of this machine's"):
+        model.load_checkpoint(tmp_path / "good.pt", expect_format=None)
