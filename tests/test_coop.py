@@ -174,7 +174,7 @@ def test_fresh_plays_a_runs_last_policy_on_unseen_instances(tmp_path, monkeypatc
         rows = [(r["run"], r["instance_seed"], r["instances"]) for r in csv.DictReader(f)]
     assert rows == [("other", "1", "9"), ("act16-lr-long", "4242", "500"),
                     ("act16-lr-long", "5151", "12"), ("act16-lr-long", "4242", "20")]
-    with pytest.raises(ValueError, match="--instances needs a whole number from 1 to 100000"):
+    with pytest.raises(ValueError, match="--instances: must be an integer >= 1"):
         small_iql.main(["fresh", "act16-lr-long", "--instances", "0"])
 
 
@@ -306,12 +306,12 @@ def test_the_pocket_study_counts_the_agent_with_slack(tmp_path, monkeypatch, cap
 
 
 def test_pocket_one_step_shows_the_standoff_costs_both():
-    """lessons.pocket_choice (notebook 04 part 6, docs/experiments/pocket.md): under plain
+    """lessons_04.pocket_choice (notebook 04 part 6, docs/experiments/pocket.md): under plain
     rewards staying and stepping aside cost agent 0 the same; Eq. 5 tilts it by alpha x 0.005."""
     import sys
     from experiments.runner import ROOT
     sys.path.insert(0, str(ROOT / "notebooks"))
-    import lessons
+    import lessons_04 as lessons
     text = lessons.pocket_choice()
     assert "| stay | wait | -0.075 | -0.075 | -0.075 | -0.0750 / -0.0750 |" in text
     assert text.splitlines()[4].startswith("| up | wait | -0.075 | -0.075 | -0.070 |")
@@ -319,13 +319,13 @@ def test_pocket_one_step_shows_the_standoff_costs_both():
 
 
 def test_door_one_step_is_pocket_s_with_a_step_back(monkeypatch):
-    """lessons.door_choice (docs/experiments/door.md): agent 0 in the door gives way by
+    """lessons_04.door_choice (docs/experiments/door.md): agent 0 in the door gives way by
     stepping back left; under plain rewards that costs it what blocking costs, and `door`
     runs the recipe on door's files alone."""
     import sys
     from experiments.runner import ROOT
     sys.path.insert(0, str(ROOT / "notebooks"))
-    import lessons
+    import lessons_04 as lessons
     from experiments import coop_maps
     assert coop_maps.drawn("door")[1].tolist() == [[2, 4]]      # (2, 4) is the door cell
     lines = lessons.door_choice().splitlines()
