@@ -10,6 +10,7 @@ radius, V = 2r + 1 view size.
 
     python env.py testsets     # regenerate testsets/*.npz from their seeds
     python env.py picture      # docs/state.png, docs/design.md's picture
+    python env.py movingai --out DIR   # the 40x40 test sets as MovingAI .map + .scen files
 """
 from __future__ import annotations
 
@@ -506,8 +507,7 @@ def save_instances(path, maps, starts, goals) -> None:
 
 
 def _replace(path, write):
-    """write(open file) into PATH.tmp.SUFFIX, then rename it over PATH (run_folder.replace_atomic
-    is the project's writer; env.py, first in the chain, keeps this small one)."""
+    """write(open file) into PATH.tmp.SUFFIX, renamed over PATH (run_folder's, made small)."""
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp" + path.suffix)
     try:
@@ -651,6 +651,123 @@ def make_testsets(root=TESTSET_DIR, sizes=(40, 80)) -> list[Path]:
     return paths
 
 
+# MovingAI's benchmark files (movingai.com/benchmarks: a .map grid, a .scen list of start/goal
+# pairs); x is the column, y the row, counted from the top left.
+MOVINGAI_FREE, MOVINGAI_BLOCKED, MAX_TEXT_BYTES = ".GS", "@OTW", 2 ** 24
+
+
+def _text(path, what: str) -> list:
+    """The lines of a small ASCII text file, else one ValueError naming it."""
+    path = Path(path)
+    if not path.exists() or not path.is_file():
+        raise ValueError(f"{what} {path}: {file_kind(path) if path.exists() else 'no such file'}")
+    if path.stat().st_size > MAX_TEXT_BYTES:
+        raise ValueError(f"{what} {path}: over {MAX_TEXT_BYTES >> 20} MiB, not a benchmark file")
+    try:
+        return path.read_text(encoding="ascii").splitlines()
+    except UnicodeDecodeError:
+        raise ValueError(f"{what} {path}: not an ASCII text file") from None
+
+
+def read_movingai_map(path) -> np.ndarray:
+    """(H, W) uint8, 1 = obstacle, from a MovingAI .map file."""
+    lines, head = _text(path, "map"), {}
+    for at, line in enumerate(lines):
+        key, _, value = line.strip().partition(" ")
+        if key == "map":
+            break
+        head[key] = value.strip()
+    else:
+        raise ValueError(f"map {path}: no 'map' line (the header is type, height, width, map)")
+    H, W = (int(head[k]) if head.get(k, "").isdigit() else 0 for k in ("height", "width"))
+    if not (0 < H <= MAX_MAP_SIDE and 0 < W <= MAX_MAP_SIDE):
+        raise ValueError(f"map {path}: its header needs 'height H' and 'width W' from 1 to "
+                         f"{MAX_MAP_SIDE}, got {head}")
+    rows = "\n".join(r.rstrip() for r in lines[at + 1:]).rstrip("\n").split("\n")
+    if len(rows) != H:
+        raise ValueError(f"map {path}: height {H} in its header, {len(rows)} rows drawn")
+    for y, row in enumerate(rows):
+        bad = set(row) - set(MOVINGAI_FREE + MOVINGAI_BLOCKED)
+        if len(row) != W or bad:
+            raise ValueError(f"map {path}: row y={y} (line {at + 2 + y}) " + (
+                f"has {len(row)} cells, its header says width {W}" if len(row) != W else
+                f"has {sorted(bad)}; cells are {MOVINGAI_FREE} free or {MOVINGAI_BLOCKED} blocked"))
+    return np.isin(np.array([list(r) for r in rows]), list(MOVINGAI_BLOCKED)).astype(np.uint8)
+
+
+def read_movingai_scen(path) -> np.ndarray:
+    """(k, 6) int: width, height, start x, start y, goal x, goal y of each entry of a .scen
+    file (its bucket, map name and optimal length are not needed)."""
+    lines = [line for line in _text(path, "scenario") if line.strip()]
+    if lines and lines[0].split()[0].lower() == "version":
+        lines = lines[1:]
+    entries = []
+    for at, line in enumerate(lines):
+        fields = line.split("\t") if "\t" in line else line.split()
+        if len(fields) != 9 or not all(f.lstrip("-").isdigit() for f in fields[2:8]):
+            raise ValueError(f"scenario {path}: entry {at + 1} is not 'bucket map width height "
+                             f"start_x start_y goal_x goal_y optimal': {line.strip()[:80]!r}")
+        entries.append([int(f) for f in fields[2:8]])
+    if not entries:
+        raise ValueError(f"scenario {path}: no entries")
+    return np.array(entries, dtype=np.int64)
+
+
+def load_movingai(map_file, scen_file, agents: int) -> tuple:
+    """(obstacles (H, W), starts (agents, 2), goals (agents, 2)) from a MovingAI map and the
+    first `agents` entries of a scenario, cells as (row, col) = (y, x)."""
+    grid, scen = read_movingai_map(map_file), read_movingai_scen(scen_file)
+    agents = _as_int(agents, "agents", 1)
+    if len(scen) < agents:
+        raise ValueError(f"scenario {scen_file}: {len(scen)} entries, fewer than the {agents} "
+                         "agents asked for")
+    (H, W), scen = grid.shape, scen[:agents]
+    for k, (w, h, *cells) in enumerate(scen):
+        where = f"scenario {scen_file}: entry {k + 1}"
+        if (w, h) != (W, H):
+            raise ValueError(f"{where} is for a {w}x{h} map; {map_file} is {W}x{H} (W x H)")
+        for name, (x, y) in (("start", cells[:2]), ("goal", cells[2:])):
+            if not (0 <= x < W and 0 <= y < H):
+                raise ValueError(f"{where}: its {name} (x={x}, y={y}) is outside the {W}x{H} map")
+            if grid[y, x]:
+                raise ValueError(f"{where}: its {name} (x={x}, y={y}) is on an obstacle")
+    for name, xy in (("start", scen[:, 2:4]), ("goal", scen[:, 4:6])):
+        seen = {}
+        for k, (x, y) in enumerate(xy.tolist()):
+            if seen.setdefault((x, y), k) != k:
+                raise ValueError(f"scenario {scen_file}: entries {seen[x, y] + 1} and {k + 1} "
+                                 f"share the {name} (x={x}, y={y})")
+    return grid, scen[:, [3, 2]].astype(np.int16), scen[:, [5, 4]].astype(np.int16)
+
+
+def write_movingai(map_file, scen_file, obstacles, starts, goals, write_map: bool = True):
+    """MAP_FILE (unless `write_map` is False) and SCEN_FILE, one entry an agent (its optimal
+    length the 4-connected shortest path, bucket = length // 4), as MovingAI readers load."""
+    grid = as_obstacles(obstacles)
+    H, W = grid.shape
+    lengths = _distance_maps(grid, np.asarray(goals))[np.arange(len(goals)), *np.asarray(starts).T]
+    rows = ["".join("@" if c else "." for c in row) for row in grid]
+    scen = ["version 1"] + [f"{d // 4}\t{Path(map_file).name}\t{W}\t{H}\t{s[1]}\t{s[0]}\t{g[1]}"
+                            f"\t{g[0]}\t{d}" for s, g, d in zip(starts, goals, lengths)]
+    for path, lines in [(scen_file, scen)] + write_map * [(map_file, [
+            f"type octile\nheight {H}\nwidth {W}\nmap", *rows])]:
+        _replace(path, lambda f: f.write(("\n".join(lines) + "\n").encode()))
+
+
+def write_movingai_testsets(out, sizes=(40,), limit: int | None = None) -> list:
+    """The shipped test sets as OUT/40x40_4agents/000.map, 000.scen, ...: one pair an instance."""
+    paths = []
+    for size in sizes:
+        for n in TESTSET_AGENTS[size]:
+            folder = Path(out) / testset_path(size, n).stem
+            folder.mkdir(parents=True, exist_ok=True)
+            maps, starts, goals = load_instances(testset_path(size, n))
+            for k in range(len(maps) if limit is None else min(limit, len(maps))):
+                paths += [folder / f"{k:03d}.map", folder / f"{k:03d}.scen"]
+                write_movingai(*paths[-2:], maps[k], starts[k], goals[k])
+    return paths
+
+
 def parse_map(text: str):
     """A map drawn as text: '#' obstacle, '.' free, digits 0-9 the agents'
     starts, letters a-j their goals (a = agent 0's). Returns (obstacles,
@@ -737,6 +854,9 @@ def build_parser() -> argparse.ArgumentParser:
     pic.add_argument("--agents", type=int, default=16,
                      choices=sorted({n for ns in TESTSET_AGENTS.values() for n in ns}))
     pic.add_argument("--out", default="docs/state.png")
+    mai = sub.add_parser("movingai", help="write the shipped test sets as MovingAI .map/.scen")
+    mai.add_argument("--out", required=True, help="their folder (a .map and .scen an instance)")
+    mai.add_argument("--sizes", nargs="+", type=int, default=[40], choices=sorted(TESTSET_AGENTS))
     return parser
 
 
@@ -749,6 +869,9 @@ def main(argv=None):
         if args.command == "testsets":
             for path in make_testsets(args.out):
                 print(path)
+        elif args.command == "movingai":
+            paths = write_movingai_testsets(args.out, args.sizes)
+            print(f"{len(paths) // 2} instances as .map + .scen under {args.out}")
         else:
             import matplotlib
             matplotlib.use("Agg")

@@ -68,7 +68,9 @@ class Rollout:
     steps: np.ndarray           # (B,) episode length; max_steps where it failed
     solved: np.ndarray          # (B,) bool: every agent on its goal at once
     team_return: np.ndarray     # (B,) raw Table I rewards summed over agents and steps
-    arrived: np.ndarray         # (B,) share of agents on their goal at the end
+    arrived: np.ndarray         # (B,) share of agents on their goal at the end (POGEMA's ISR)
+    soc: np.ndarray = None      # (B,) sum of costs: each agent's last arrival on its goal, the
+                                # episode's length where it ends off it (POGEMA's SoC)
     positions: list = None      # record=True: (B, n, 2) before the first step and after each
     actions: list = None        # record=True: (B, n) each step's actions, -1 where ended
 
@@ -101,6 +103,7 @@ def run_envs(envs: list, policy, progress: bool = False, desc: str = "", *,
     escape_rngs = [np.random.default_rng([seed, 1, k]) for k in range(B)]
     ties_rng = np.random.default_rng([seed, 2])
     still = np.zeros((B, n), int)                     # steps each agent has not moved
+    arrival = np.where([(e.positions == e.goals).all(1) for e in envs], 0, -1)  # (B, n); -1 off
     pibt = None
     if policy == "pibt":
         pibt = [planners.PIBT(e, np.random.default_rng([seed, 3, k]) if random_ties else None)
@@ -141,6 +144,8 @@ def run_envs(envs: list, policy, progress: bool = False, desc: str = "", *,
                 stays = (after == before).all(1) & (after != envs[k].goals).any(1)
                 still[k] = np.where(stays, still[k] + 1, 0)
             team_return[k] += reward.sum()
+            on = (envs[k].positions == envs[k].goals).all(1)
+            arrival[k] = np.where(on, np.where(arrival[k] < 0, envs[k].t, arrival[k]), -1)
             if terminated:
                 steps[k], solved[k], active[k] = envs[k].t, True, False
             elif truncated:
@@ -150,7 +155,8 @@ def run_envs(envs: list, policy, progress: bool = False, desc: str = "", *,
         if not active.any():
             break
     arrived = np.array([(e.positions == e.goals).all(1).mean() for e in envs])
-    return Rollout(steps, solved, team_return, arrived, positions, taken)
+    soc = np.where(arrival >= 0, arrival, steps[:, None]).sum(1)
+    return Rollout(steps, solved, team_return, arrived, soc, positions, taken)
 
 
 @torch.no_grad()
@@ -205,11 +211,16 @@ def evaluate_file(path, policy, max_steps=None, conflict="paper", limit=None,
                 max_steps=max_steps, success=float(result.solved.mean()),
                 average_steps=float(result.steps.mean()), lower_bound=bound,
                 arrived=float(result.arrived.mean()),
+                # POGEMA's names (docs/design.md §8): CSR = success, ISR = arrived, makespan =
+                # average steps, the same quantities here; SoC the mean sum of costs
+                CSR=float(result.solved.mean()), ISR=float(result.arrived.mean()),
+                SoC=float(result.soc.mean()), makespan=float(result.steps.mean()),
                 seconds=round(time.perf_counter() - t0, 1),
                 **{k: v for k, v in dict(epsilon=epsilon, escape=escape,
                                          random_ties=random_ties).items() if v},
                 **({"seed": seed} if epsilon or escape or random_ties else {}),
-                steps=result.steps.tolist(), solved=result.solved.astype(int).tolist())
+                steps=result.steps.tolist(), solved=result.solved.astype(int).tolist(),
+                soc=result.soc.tolist())
 
 
 # ============================================================== validation (train.py's curve)
@@ -376,24 +387,31 @@ def _policy(name: str, precision: str = "auto"):
 RANDOM_INSTANCES = env.TESTSET_SIZE
 
 
-def job_instances(path, random, seed: int, limit: int | None = None) -> tuple:
-    """(maps, starts, goals) of one job: the file at `path`, or with `random`
-    = (size, agents), fresh instances made like the test sets from `seed`
-    (only the first `limit`: instance k is seeded by k, so they are the same)."""
-    if random is None:
+def job_instances(path, source, seed: int, limit: int | None = None) -> tuple:
+    """(maps, starts, goals) of one job: the file at `path`; with `source` = ("random", size,
+    agents), fresh instances made like the test sets from `seed` (only the first `limit`:
+    instance k is seeded by k, so they are the same); with ("movingai", map, scens, agents),
+    one instance per scenario file (env.load_movingai)."""
+    if source is None:
         return env.load_instances(path)
+    if source[0] == "movingai":
+        _, map_file, scens, agents = source
+        return tuple(np.stack(a) for a in zip(*(env.load_movingai(map_file, scen, agents)
+                                                for scen in scens)))
     count = min(limit or RANDOM_INSTANCES, RANDOM_INSTANCES)
-    return env.generate_instances(*random, count, env.TESTSET_DENSITY, seed)
+    return env.generate_instances(*source[1:], count, env.TESTSET_DENSITY, seed)
 
 
 HEADER = (f"{'instances':<28}{'agents':>7}{'success %':>11}{'avg steps':>11}"
-          f"{'lower bnd':>11}{'arrived %':>11}{'time s':>8}")
+          f"{'lower bnd':>11}{'arrived %':>11}{'SoC':>10}{'time s':>8}\n"
+          f"{'':<35}{'(CSR)':>11}{'(makespan)':>11}{'':>11}{'(ISR)':>11}")
+"""the second line: POGEMA's name of each column that is the same quantity"""
 
 
 def table_row(r: dict) -> str:
     return (f"{Path(r['file']).name[:27]:<28}{r['agents']:>7}{100 * r['success']:>11.1f}"
             f"{r['average_steps']:>11.2f}{r['lower_bound']:>11.2f}{100 * r['arrived']:>11.1f}"
-            f"{r['seconds']:>8.1f}")
+            f"{r['SoC']:>10.1f}{r['seconds']:>8.1f}")
 
 
 def print_table(rows, title):
@@ -469,6 +487,12 @@ def build_parser() -> argparse.ArgumentParser:
                    metavar=("SIZE", "AGENTS"),
                    help="instead, 200 fresh instances of this size and agent count at density "
                         "0.3 (seeded by --seed); may be repeated")
+    p.add_argument("--map", help="instead, a MovingAI .map file (with --scen and --agents): one "
+                                 "row per agent count, one instance per --scen file")
+    p.add_argument("--scen", nargs="+", help="with --map: MovingAI .scen files of that map; "
+                                             "an instance takes the first AGENTS entries of one")
+    p.add_argument("--agents", nargs="+", type=at_least(1, "max_agents"),
+                   help="with --map: the agent counts, e.g. 4 8 16")
     p.add_argument("--seed", type=at_least(0, "seed"), default=1,
                    help="seed of --random instances and of the protocol's random draws "
                         "(--epsilon, --escape, --random-ties) [1]")
@@ -512,12 +536,23 @@ def _main(argv=None):
         if 2 * agents > size * size:
             p.error(f"--random {size} {agents}: {agents} agents need {2 * agents} cells for their "
                     f"starts and goals, a {size}x{size} map has {size * size}")
-    if args.random:
-        jobs = [(f"random_{s}x{s}_{n}agents_seed{args.seed}", (s, n)) for s, n in args.random]
+    movingai = [args.map, args.scen, args.agents]
+    if any(a is not None for a in movingai) and not all(a is not None for a in movingai):
+        p.error("--map, --scen and --agents go together")
+    if args.map and (args.random or args.instances):
+        p.error("--map is instead of --instances and --random")
+    if args.scen and len(args.scen) > env.MAX_INSTANCES:
+        p.error(f"--scen: at most {env.MAX_INSTANCES} scenario files, got {len(args.scen)}")
+    if args.map:
+        jobs = [(args.map, ("movingai", args.map, args.scen, n)) for n in args.agents]
+    elif args.random:
+        jobs = [(f"random_{s}x{s}_{n}agents_seed{args.seed}", ("random", s, n))
+                for s, n in args.random]
     else:
         jobs = [(path, None) for path in args.instances or
                 [env.testset_path(s, n) for s in args.sizes for n in env.TESTSET_AGENTS[s]]]
-    inputs = [path for path, random in jobs if random is None] + (
+    inputs = [path for path, source in jobs if source is None] + (
+        [args.map, *args.scen] if args.map else []) + (
         [args.checkpoint] if args.policy == "network" else []) + list(args.versus or [])
     try:                                    # outputs: never a folder, nor one of the inputs
         for name, arg in (("--json", args.json), ("--gif", args.gif)):
@@ -542,8 +577,8 @@ def _main(argv=None):
             sys.exit(f"error: --random {size} {agents}: its distance maps would need about "
                      f"{need / 2 ** 30:.0f} GiB (at most 4 GiB; try --limit)")
     try:                                    # every file read and checked before any work
-        loaded = [(path, job_instances(path, random, args.seed, args.limit))
-                  for path, random in jobs]
+        loaded = [(path, job_instances(path, source, args.seed, args.limit))
+                  for path, source in jobs]
         for path, instances in loaded:
             maps, starts = instances[0][:args.limit], instances[1][:args.limit]
             need = maps.size * starts.shape[1] * 4           # the int32 distance maps
@@ -567,6 +602,8 @@ def _main(argv=None):
                                   progress=sys.stderr.isatty(), instances=instances,
                                   epsilon=args.epsilon, escape=args.escape,
                                   random_ties=args.random_ties, seed=args.seed))
+        if args.map:
+            rows[-1]["scen"] = [relative(scen) for scen in args.scen]
         print(table_row(rows[-1]), flush=True)
     if args.json is not None:
         try:
