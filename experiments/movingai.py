@@ -2,7 +2,7 @@
 docs/experiments/movingai.md): maps of another shape than the 40x40 test sets, read the way
 MAPF code reads the MovingAI benchmark (env.load_movingai, evaluate.py --map/--scen).
 
-    python -m experiments.movingai write   # testsets/movingai/: two maps, 10 scenarios each
+    python -m experiments.movingai write   # testsets/movingai/: two maps, 25 scenarios each
     python -m experiments.movingai run     # results/movingai.csv: 3 players x 2 maps x 4 counts
     python -m experiments.movingai table   # that CSV as a markdown table
 
@@ -31,7 +31,8 @@ from experiments.runner import ROOT, cli, no_arguments, provenance, write_result
 
 MOVINGAI_DIR = ROOT / "testsets" / "movingai"
 MAPS = ("random-32-32-20", "maze-32-32-2")
-SCENARIOS, ENTRIES, AGENTS = 10, 32, (4, 8, 16, 32)
+SCENARIOS, ENTRIES, AGENTS = 25, 32, (4, 8, 16, 32)
+"""25 scenario files a map, as the MovingAI MAPF benchmark has"""
 SEED = 42
 PLAYERS = {"shipped": str(evaluate.DEFAULT_CHECKPOINT), "greedy": "greedy", "pibt": "pibt"}
 RESULTS = ROOT / "results" / "movingai.csv"
@@ -85,10 +86,10 @@ def paths(name: str) -> tuple:
 
 
 def write():
-    """testsets/movingai/: each map and its scenarios, from SEED."""
+    """testsets/movingai/: each map and its scenarios, from SEED and the map's place."""
     MOVINGAI_DIR.mkdir(parents=True, exist_ok=True)
-    rng = np.random.default_rng(SEED)
-    for name, make in zip(MAPS, (random_map, maze_map)):
+    for index, (name, make) in enumerate(zip(MAPS, (random_map, maze_map))):
+        rng = np.random.default_rng([SEED, index])
         grid = make(rng)
         map_file, scens = paths(name)
         for k, scen in enumerate(scens):
