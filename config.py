@@ -14,6 +14,7 @@ import sys
 import numpy as np
 
 import cors
+import run_folder
 from env import CONFLICT_RULES, _is_real
 from model import PRECISIONS, ModelConfig
 
@@ -314,7 +315,7 @@ USAGE = ("python train.py [--preset P] [--term T] [--alpha A] [--updates N] [--s
 def build_parser(every_flag: bool = False) -> argparse.ArgumentParser:
     """The command line: every Config field a flag. `--help` lists the NEWCOMER flags;
     with `every_flag` (--help-all) every flag shows, in HELP_GROUPS."""
-    parser = argparse.ArgumentParser(usage=USAGE, description=DESCRIPTION,
+    parser = run_folder.OneLineParser(usage=USAGE, description=DESCRIPTION,
                                      formatter_class=argparse.RawDescriptionHelpFormatter,
                                      epilog=None if every_flag else
                                      "python train.py --help-all lists every flag, in groups")

@@ -521,8 +521,7 @@ def _replace(path, write):
 
 
 # What an instance file may hold (refused above, before anything is allocated).
-MAX_INSTANCES, MAX_MAP_SIDE, MAX_AGENTS = 10_000, 1024, 4096
-MAX_ARRAY_BYTES = 2 ** 28
+MAX_INSTANCES, MAX_MAP_SIDE, MAX_AGENTS, MAX_ARRAY_BYTES = 10_000, 1024, 4096, 2 ** 28
 DEFLATE_RATIO = 1032            # deflate cannot expand more than this: a larger claim lies
 
 
@@ -863,8 +862,12 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None):
     parser = build_parser()
     args = parser.parse_args(argv)
-    if not args.out.strip():
-        parser.error("--out must name a " + ("folder" if args.command == "testsets" else "file"))
+    out, picture = Path(args.out), args.command == "picture"
+    if not args.out.strip() or (out.is_dir() or out.suffix != ".png" if picture else out.exists()
+                                and not out.is_dir()) or any(p.is_file() for p in out.parents):
+        parser.error(f"--out {args.out!r}: not a " + (".png file" if picture else "folder"))
+    if picture and args.out == "docs/state.png" and (args.size, args.agents) != (40, 16):
+        parser.error("docs/state.png is design.md's picture (40x40, 16 agents): give --out")
     try:
         if args.command == "testsets":
             for path in make_testsets(args.out):
@@ -875,14 +878,11 @@ def main(argv=None):
         else:
             import matplotlib
             matplotlib.use("Agg")
-            if args.agents not in TESTSET_AGENTS.get(args.size, ()):
-                raise ValueError(f"no shipped set {args.size}x{args.size} with {args.agents} "
-                                 f"agents; the sets: {TESTSET_AGENTS}")
+            if args.agents not in TESTSET_AGENTS[args.size]:
+                raise ValueError(f"no shipped set {args.size}x{args.size}, {args.agents} agents")
             maps, starts, goals = load_instances(testset_path(args.size, args.agents))
             ax = render(GridEnv(maps[0], starts[0], goals[0]),
                         title=f"{args.size}x{args.size}, {args.agents} agents (test instance 0)")
-            if not args.out.endswith(".png"):
-                raise ValueError(f"--out {args.out}: a picture is written as .png")
             Path(args.out).parent.mkdir(parents=True, exist_ok=True)
             _replace(args.out, lambda f: ax.figure.savefig(f, format="png", dpi=90,
                                                            bbox_inches="tight"))

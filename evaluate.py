@@ -33,9 +33,11 @@ import torch
 from tqdm import tqdm
 
 import env
+import run_folder
 import planners
 from model import LIMITS, PRECISIONS, Network, comm_neighbours, load_policy
-from run_folder import (check_output, one_line, quiet_broken_pipe, read_log, replace_atomic,
+from run_folder import (check_output, one_line, quiet_broken_pipe, read_json, read_log,
+                        replace_atomic,
                         validation_agents, validation_label, write_text_atomic)
 
 ROOT = Path(__file__).resolve().parent
@@ -473,7 +475,7 @@ def main(argv=None):
 
 def build_parser() -> argparse.ArgumentParser:
     """evaluate.py's command line (its cross-flag checks are _main's)."""
-    p = argparse.ArgumentParser(description=__doc__,
+    p = run_folder.OneLineParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--checkpoint", default=str(DEFAULT_CHECKPOINT),
                    help="policy.pt or checkpoint.pt from train.py [%(default)s]")
@@ -515,7 +517,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=threads, default=1,
                    help="torch threads; 1 is fastest on a 2-core machine, busy or idle "
                         "(benchmarks/eval_threads.py) [1]")
-    p.add_argument("--json", help="write the results here")
+    p.add_argument("--json", help="write the results here; a file already there is kept unless "
+                                  "the results are the same (its seconds aside) or --overwrite")
+    p.add_argument("--overwrite", action="store_true",
+                   help="let --json replace a file with other results")
     p.add_argument("--gif", help="instead of evaluating: animate instance --index of the first "
                                  "instance file under this policy and each --versus, side by side")
     p.add_argument("--versus", action="append", metavar="POLICY",
@@ -529,6 +534,18 @@ def _main(argv=None):
     args = p.parse_args(argv)
     if args.versus and not args.gif:
         p.error("--versus goes with --gif")
+    if args.gif and args.limit:
+        p.error("--limit goes with an evaluation, not --gif (which draws instance --index)")
+    for flag, given in (("--sizes", args.sizes), ("--instances", args.instances),
+                        ("--random", [tuple(r) for r in args.random or []]),
+                        ("--scen", args.scen), ("--agents", args.agents)):
+        twice = sorted({str(g) for g in given or [] if (given or []).count(g) > 1})
+        if twice:
+            p.error(f"{flag}: {', '.join(twice)} given twice; it would be played twice")
+        if any(isinstance(g, str) and not g.strip() for g in given or []):
+            p.error(f"{flag}: an empty file name")
+    if args.map is not None and not args.map.strip():
+        p.error("--map: an empty file name")
     for size, agents in args.random or []:
         if size > env.MAX_MAP_SIDE or agents > env.MAX_AGENTS:
             p.error(f"--random {size} {agents}: at most {env.MAX_MAP_SIDE} for SIZE and "
@@ -610,9 +627,24 @@ def _main(argv=None):
             record = dict(policy=title, protocol=variant or "argmax (the test protocol)",
                           **({"precision": policy.precision} if isinstance(policy, Network)
                              else {}), results=rows)
+            if Path(args.json).is_file() and not args.overwrite \
+                    and not _covers(record, read_json(args.json)):
+                sys.exit(f"error: --json {args.json} is already there with other results: "
+                         "nothing written (add --overwrite to replace it)")
             write_text_atomic(args.json, json.dumps(record, indent=1), inputs, "--json")
         except (ValueError, OSError) as err:
             sys.exit(f"error: {err}")
+
+
+def _covers(new, old) -> bool:
+    """Whether results `new` hold everything `old` holds (wall times aside): a rerun of the
+    same command, perhaps with columns added since, replaces nothing it measured."""
+    if isinstance(old, dict):
+        return isinstance(new, dict) and all(
+            k == "seconds" or k in new and _covers(new[k], v) for k, v in old.items())
+    if isinstance(old, list):
+        return isinstance(new, list) and len(new) == len(old) and all(map(_covers, new, old))
+    return new == old
 
 
 def gif(args, job, policies: list):

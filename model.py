@@ -448,15 +448,21 @@ def check_run_config(path, config: dict):
         raise ValueError(f"{path}: its config's alpha must be a number in [0, 1], got {alpha!r}")
 
 
-def _declared_network(path, model_config: dict, expect: ModelConfig | None) -> ModelConfig:
+def _declared_network(path, model_config: dict, expect: ModelConfig | None,
+                      complete: bool = True) -> ModelConfig:
     """A file's model config as a ModelConfig, within LIMITS, reading env's view and equal
-    to `expect` where given; else one line naming the file and the field."""
+    to `expect` where given; else one line naming the file and the field. `complete`: every
+    field given (a policy file's model_config; a checkpoint's config holds only the sizes a
+    run sets, the rest are the defaults)."""
     fields = {f.name: f.type for f in dataclasses.fields(ModelConfig)}
     try:
         check_limits(model_config)
         for k, v in model_config.items():
             if k not in fields or not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise TypeError(f"model_config[{k!r}] = {v!r}")
+        missing = sorted(set(fields) - set(model_config))
+        if missing and complete:
+            raise TypeError(f"model_config lacks {', '.join(missing)}")
         declared = ModelConfig(**model_config)
     except (TypeError, ValueError) as err:
         raise ValueError(f"{path}: its model config is refused ({one_line(err)})") from None
@@ -484,6 +490,8 @@ def _check_shapes(path, weights: dict, declared: ModelConfig) -> None:
                          + (f"missing {missing[0]}" if missing else f"unexpected {extra[0]}")
                          + f"{f' and {len(missing) + len(extra) - 1} more' if len(missing) + len(extra) > 1 else ''})")
     for k, shape in shapes.items():
+        if not weights[k].is_floating_point():
+            raise ValueError(f"{path}: its weight {k} is {weights[k].dtype}, not a float tensor")
         if tuple(weights[k].shape) != shape:
             raise ValueError(f"{path}: its weight {k} has shape {tuple(weights[k].shape)}, but "
                              f"its model config ({declared}) needs {shape}")
@@ -513,7 +521,7 @@ def load_policy(path, device="cpu", check_config=None, precision: str = "auto",
         (check_config or (lambda c: check_run_config(path, c)))(config)
     except (ValueError, TypeError) as err:
         raise ValueError(f"{path}: its stored config is refused ({one_line(err)})") from None
-    declared = _declared_network(path, model_config, expect)
+    declared = _declared_network(path, model_config, expect, state["format"] == POLICY_FORMAT)
     _check_shapes(path, weights, declared)
     net = Network(declared)
     try:

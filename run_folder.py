@@ -7,6 +7,7 @@ too. docs/design.md §7 says what is checked and why.
 """
 from __future__ import annotations
 
+import argparse
 import contextlib
 import csv
 import io
@@ -30,7 +31,9 @@ def check_output(path, inputs=(), what: str = "") -> Path:
     text = str(path)
     path = Path(path)
     name = f"{what} {text}" if what else text
-    if not text or text.endswith(("/", os.sep)) or path.is_dir():
+    if not text.strip():
+        raise ValueError(f"{what or 'the output'} needs a file name, got an empty one")
+    if text.endswith(("/", os.sep)) or path.is_dir():
         raise ValueError(f"{name}: is a folder, not a file name")
     if not path.parent.is_dir():
         raise ValueError(f"{name}: its folder {path.parent} does not exist")
@@ -107,6 +110,13 @@ def quiet_broken_pipe():
     /dev/null first, so the interpreter's last flush raises nothing)."""
     os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
     sys.exit(1)
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """argparse, its refusals one line (no usage block above them: --help shows it)."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (--help shows the usage)\n")
 
 
 def one_line(err: Exception, limit: int = 240) -> str:

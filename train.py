@@ -39,8 +39,8 @@ from env import GridEnv, Rewards, instance_files, random_instance
 from config import PRESETS, Config, make_config, parse_args  # noqa: F401 -- train.Config etc.
 from model import (CHECKPOINT_FORMAT, Network, check_limits, comm_neighbours, load_checkpoint,
                    load_policy, policy_state, resolve_device)
-from run_folder import (check_new_run_dir, mark_run_dir, one_line, remove_stale_temporaries,
-                        run_lock, save_atomic, write_text_atomic)
+from run_folder import (check_new_run_dir, mark_run_dir, one_line, quiet_broken_pipe,
+                        remove_stale_temporaries, run_lock, save_atomic, write_text_atomic)
 
 
 # ============================================================== curriculum
@@ -873,12 +873,16 @@ def main(argv=None):
     except (ValueError, OSError) as err:
         sys.exit(f"error: {err}")
     c = result["counters"]
-    print(f"done: {result['updates']} updates, {c['env_steps']} env steps, "
-          f"{c['episodes']} episodes in {c['wall_s'] / 60:.1f} min -> {result['out']}")
-    print(f"policy: {result['out'] / 'policy.pt'}   evaluate: python evaluate.py "
-          f"--checkpoint {result['out'] / 'policy.pt'}")
-    if result["preset"] == "smoke":
-        print("(smoke proves every piece runs, too short to learn: validation near 0 is expected)")
+    try:                                          # the run is done: a closed stdout ends quietly
+        print(f"done: {result['updates']} updates, {c['env_steps']} env steps, "
+              f"{c['episodes']} episodes in {c['wall_s'] / 60:.1f} min -> {result['out']}")
+        print(f"policy: {result['out'] / 'policy.pt'}   evaluate: python evaluate.py "
+              f"--checkpoint {result['out'] / 'policy.pt'}")
+        if result["preset"] == "smoke":
+            print("(smoke proves every piece runs, too short to learn: validation near 0 is "
+                  "expected)", flush=True)
+    except BrokenPipeError:
+        quiet_broken_pipe()
 
 
 if __name__ == "__main__":

@@ -14,6 +14,7 @@ import time
 import numpy as np
 
 import cors
+import run_folder
 from benchmarks import count, machine_line
 from experiments.runner import cli
 from env import GridEnv, random_instance
@@ -46,7 +47,7 @@ def measure(size, n, episodes, steps):
 
 def build_parser() -> argparse.ArgumentParser:
     """env_speed.py's command line (the parser walk of tests/test_bad_inputs.py reads it)."""
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = run_folder.OneLineParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--episodes", type=count("instances"), default=5)
     p.add_argument("--steps", type=count("episode_steps"), default=100)
     return p

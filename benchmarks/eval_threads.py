@@ -17,6 +17,7 @@ from pathlib import Path
 
 from benchmarks import count, machine_line
 from experiments.runner import cli
+import run_folder
 from model import resolve_precision
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -39,7 +40,7 @@ def timed(threads: int, limit: int) -> float:
 
 def build_parser() -> argparse.ArgumentParser:
     """eval_threads.py's command line (the parser walk of tests/test_bad_inputs.py reads it)."""
-    p = argparse.ArgumentParser(description=__doc__,
+    p = run_folder.OneLineParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--limit", type=count("instances"), default=20)
     p.add_argument("--reps", type=count("reps"), default=2)

@@ -23,6 +23,7 @@ from torch.nn import functional as F
 import train
 from benchmarks import count, machine_line, threads
 from experiments.runner import cli
+import run_folder
 from model import PRECISIONS, Network, comm_neighbours, count_parameters
 
 SIZES = tuple(name for name in train.PRESETS if name != "smoke")  # their networks and batches
@@ -73,7 +74,7 @@ def dhc_style_update(net, target, opt, batch=192, agents=10, steps=16, forward=2
 
 def build_parser() -> argparse.ArgumentParser:
     """train_speed.py's command line (the parser walk of tests/test_bad_inputs.py reads it)."""
-    p = argparse.ArgumentParser(description=__doc__,
+    p = run_folder.OneLineParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--sizes", nargs="+", default=["cpu", "paper"], choices=list(SIZES))
     p.add_argument("--precisions", nargs="+", default=["auto"], choices=PRECISIONS,

@@ -18,7 +18,7 @@ import numpy as np
 import evaluate
 import run_folder
 import train
-from experiments.runner import ROOT, cli, distinct, no_arguments, train_run
+from experiments.runner import ROOT, cli, distinct, no_arguments, train_run, usage
 
 SHORT = ["--preset", "cpu-wide", "--updates", "500", "--eval-every", "100", "--log-every", "25", "--threads", "1"]
 # The `cpu` preset as it stood before this ablation (pure RL, DHC's curriculum
@@ -113,7 +113,7 @@ def table():
 
 def main(argv: list):
     if not argv or argv[0] not in ("list", "run", "table"):
-        sys.exit(__doc__)
+        usage(__doc__, argv, "experiments.ablation", ("list", "run", "table"))
     if argv[0] in ("list", "table"):
         no_arguments(argv[1:], argv[0])
     distinct(argv[1:], "run")

@@ -44,7 +44,7 @@ import run_folder
 from experiments import coop_maps, stats
 from experiments.runner import (ROOT, SMALL_MAP_PRECISION, claim, cli, distinct, no_arguments,
                                plain_name, provenance, small_map_policy, split_seeds,
-                               take_option, train_run, write_result)
+                               take_option, train_run, write_result, usage)
 
 RESULTS = ROOT / "results" / "coop"
 STEPS = 64
@@ -677,7 +677,7 @@ def main(argv: list):
         no_arguments(argv[1:], "bay-dose")
         return bay_dose()
     if not argv or argv[0] not in ["references", "run", "fresh", "replay", "table", "pilot"] + studies:
-        sys.exit(__doc__ + (f"\nunknown command {argv[0]!r}" if argv else ""))
+        usage(__doc__, argv, "experiments.coop", None)
     study, _, part = argv[0].partition("-") if argv[0] in studies else (None, "", "")
     if argv[0] in ("references", "table") or part == "table":
         no_arguments(argv[1:], argv[0])

@@ -26,13 +26,12 @@ seed gives instances no run has seen.
 """
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import numpy as np
 
 import env
-from experiments.runner import ROOT, cli, no_arguments
+from experiments.runner import ROOT, cli, no_arguments, usage
 
 COOP_DIR = ROOT / "testsets" / "coop"
 SPLITS = {"train": (1, 500), "val": (2, 40), "test": (3, 200)}
@@ -251,7 +250,7 @@ def main(argv: list):
     elif argv[:1] == ["show"]:
         show()
     else:
-        sys.exit(__doc__ + (f"\nunknown command {argv[0]!r}" if argv else ""))
+        usage(__doc__, argv, "experiments.coop_maps", ("write", "show"))
 
 
 if __name__ == "__main__":

@@ -33,7 +33,7 @@ import evaluate
 import run_folder
 from experiments import coop, runner, stats
 from experiments.runner import (ROOT, cli, no_arguments, provenance, small_map_policy,
-                                take_option)
+                                take_option, usage)
 
 TRANSFER_DIR = ROOT / "testsets" / "coop" / "transfer"
 MAPS = ("bay", "pocket")
@@ -237,7 +237,7 @@ def pairs(arms) -> list:
 def main(argv: list):
     commands = {"write": write, "show": show, "play": play, "table": table}
     if not argv or argv[0] not in commands:
-        sys.exit(__doc__ + (f"\nunknown command {argv[0]!r}" if argv else ""))
+        usage(__doc__, argv, "experiments.coop_transfer", tuple(commands))
     if argv[0] != "play":
         no_arguments(argv[1:], argv[0])
         return commands[argv[0]]()

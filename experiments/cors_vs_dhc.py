@@ -28,7 +28,7 @@ import model
 import run_folder
 import train
 from experiments.runner import (ROOT, cli, distinct, no_arguments, plain_name, seeds_arg,
-                               train_run)
+                               train_run, usage)
 from experiments.stats import paired, wilson
 from run_folder import copy_atomic, write_csv_atomic
 
@@ -208,8 +208,9 @@ def shaping(policy=CHECKPOINTS["max"]) -> dict:
 
 
 def main(argv):
-    if not argv or argv[0] not in ("run", "evaluate", "best", "compare", "shaping"):
-        sys.exit(__doc__)
+    commands = ("run", "evaluate", "best", "compare", "shaping")
+    if not argv or argv[0] not in commands:
+        usage(__doc__, argv, "experiments.cors_vs_dhc", commands)
     cmd, rest = argv[0], argv[1:]
     if cmd in ("best", "compare", "shaping"):
         no_arguments(rest, cmd)

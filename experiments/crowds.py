@@ -26,7 +26,7 @@ import model
 import planners
 import run_folder
 import train
-from experiments.runner import ROOT, claim, cli, distinct, no_arguments, train_run
+from experiments.runner import ROOT, claim, cli, distinct, no_arguments, train_run, usage
 
 AGENTS, INSTANCES, SEED = (32, 64), 50, train.Config().val_seed
 RESULTS = ROOT / "results" / "crowds"
@@ -240,11 +240,14 @@ def table():
 
 def main(argv: list):
     torch.set_num_threads(1)
-    if not argv or argv[0] not in ("diagnose", "list", "run", "evaluate", "table"):
-        sys.exit(__doc__)
+    commands = ("diagnose", "list", "run", "evaluate", "table")
+    if not argv or argv[0] not in commands:
+        usage(__doc__, argv, "experiments.crowds", commands)
     if argv[0] in ("list", "table"):
         no_arguments(argv[1:], argv[0])
     distinct(argv[1:], "name")
+    if any(not name.strip() for name in argv[1:]):
+        raise ValueError(f"`{argv[0]}`: an empty name")
     if argv[0] == "diagnose":
         for name in argv[1:] or [str(evaluate.DEFAULT_CHECKPOINT)]:
             d = diagnose(name)

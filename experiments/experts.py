@@ -11,7 +11,6 @@ the numbers repeat. Every row: success %, average steps, arrived % and the
 seconds per instance.
 """
 import json
-import sys
 import time
 
 import torch
@@ -19,7 +18,7 @@ import torch
 import env
 import evaluate
 import run_folder
-from experiments.runner import RESULTS, cli
+from experiments.runner import RESULTS, cli, usage
 
 PLAYERS = {  # name: (policy, run_envs keywords)
     "greedy": ("greedy", {}),
@@ -80,7 +79,7 @@ def main(argv: list):
     elif argv == ["table"]:
         table()
     else:
-        sys.exit(__doc__)
+        usage(__doc__, argv, "experiments.experts", ("run", "table"))
 
 
 if __name__ == "__main__":

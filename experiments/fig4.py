@@ -18,7 +18,6 @@ Results go to results/fig4/ (runs/ is git-ignored); notebook 02 draws them.
 import collections
 import copy
 import dataclasses
-import sys
 
 import numpy as np
 import torch
@@ -29,7 +28,7 @@ import evaluate
 import model
 import run_folder
 import train
-from experiments.runner import ROOT, claim, cli, distinct, number_arg, seeds_arg
+from experiments.runner import ROOT, claim, cli, distinct, number_arg, seeds_arg, usage
 
 RESULTS = ROOT / "results" / "fig4"
 WARM_START = ROOT / "checkpoints" / "cpu_max.pt"
@@ -219,7 +218,9 @@ def main(argv: list):
         for s in seeds_arg(",".join(args[3:]), "SEED"):
             own(number_arg("ALPHA", args[1], alpha), args[2], s)
     else:
-        sys.exit(__doc__)
+        usage(__doc__, argv, "experiments.fig4", ("twins ALPHA SEED ...",
+                                                  "twins-fresh ALPHA SEED ...",
+                                                  "own ALPHA TERM SEED ..."))
 
 
 if __name__ == "__main__":

@@ -20,14 +20,13 @@ testsets/movingai/random-32-32-20-random-*.scen --agents 4 8 16 32` makes every 
 from __future__ import annotations
 
 import csv
-import sys
 
 import numpy as np
 
 import env
 import evaluate
 import run_folder
-from experiments.runner import ROOT, cli, no_arguments, provenance, write_result
+from experiments.runner import ROOT, cli, no_arguments, provenance, write_result, usage
 
 MOVINGAI_DIR = ROOT / "testsets" / "movingai"
 MAPS = ("random-32-32-20", "maze-32-32-2")
@@ -94,7 +93,7 @@ def write():
         map_file, scens = paths(name)
         for k, scen in enumerate(scens):
             env.write_movingai(map_file, scen, grid, *scenario(rng, grid), write_map=k == 0)
-        print(f"{map_file.relative_to(ROOT)} + {len(scens)} scenarios")
+        print(f"{evaluate.relative(map_file)} + {len(scens)} scenarios")
 
 
 def run():
@@ -143,7 +142,7 @@ def table():
 def main(argv: list):
     commands = {"write": write, "run": run, "table": table}
     if not argv or argv[0] not in commands:
-        sys.exit(__doc__ + (f"\nunknown command {argv[0]!r}" if argv else ""))
+        usage(__doc__, argv, "experiments.movingai", tuple(commands))
     no_arguments(argv[1:], argv[0])
     commands[argv[0]]()
 

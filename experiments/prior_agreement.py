@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 import env
+import run_folder
 import evaluate
 from experiments.runner import cli
 import planners
@@ -50,7 +51,7 @@ def agreement(net, agents: int, instances: int, seed: int = 4242) -> dict:
 
 def build_parser() -> argparse.ArgumentParser:
     """prior_agreement.py's command line (the parser walk of tests/test_bad_inputs.py reads it)."""
-    p = argparse.ArgumentParser(description=__doc__,
+    p = run_folder.OneLineParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("policy")
     p.add_argument("--agents", nargs="+", type=evaluate.at_least(1, "max_agents"), default=[4, 16])

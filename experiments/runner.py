@@ -153,6 +153,17 @@ def cli(main):
         sys.exit(f"error: {run_folder.one_line(err)} (CORS_TRACEBACK=1 shows where)")
 
 
+def usage(doc: str, argv: list, module: str, commands=None):
+    """A module's help on stdout where none or --help was asked (exit 0); any other line it
+    cannot read, one refusal naming its commands."""
+    if not argv or argv[0] in ("-h", "--help"):
+        print(doc.strip())
+        sys.exit(0)
+    known = f" ({', '.join(commands)})" if commands else ""
+    raise ValueError(f"{' '.join(argv)[:80]!r} is not a command of {module}{known}; "
+                     f"python -m {module} --help shows them")
+
+
 def env_switch(name: str, default: bool = False) -> bool:
     """An on/off environment variable (CORS_NB_QUICK, ...) as a person would type it:
     1/true/yes/on or 0/false/no/off (any case); anything else is refused."""

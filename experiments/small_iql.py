@@ -35,7 +35,7 @@ from experiments import stats
 from experiments.runner import (ROOT, SMALL_MAP_PRECISION, cli, distinct, no_arguments,
                                number_arg,
                                small_map_policy, split_seeds,
-                               take_option, train_run)
+                               take_option, train_run, usage)
 
 RESULTS = ROOT / "results" / "small_iql"
 THRESHOLD = 0.95
@@ -476,9 +476,11 @@ def main(argv: list):
         unknown = [n for n in argv[2:] if n not in OFFLINE]
         if unknown:
             raise ValueError(f"unknown offline learners {unknown}; choose from {list(OFFLINE)}")
+        if not argv[1].strip():
+            raise ValueError("offline RUN_DIR: an empty folder name")
         return offline(argv[1], argv[2:] or list(OFFLINE))
     if not argv or argv[0] not in ("list", "run", "table"):
-        sys.exit(__doc__ + (f"\nunknown command {argv[0]!r}" if argv else ""))
+        usage(__doc__, argv, "experiments.small_iql", None)
     if argv[0] in ("list", "table"):
         no_arguments(argv[1:], argv[0])
     if argv[0] == "list":

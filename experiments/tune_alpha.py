@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 import evaluate
-from experiments.runner import cli
+from experiments.runner import claim, cli
 import model
 import run_folder
 import train
@@ -102,7 +102,7 @@ def tune(init: str, alpha: float = 0.0, iterations: int = 4, updates: int = 100,
 
 def build_parser() -> argparse.ArgumentParser:
     """tune_alpha.py's command line (the parser walk of tests/test_bad_inputs.py reads it)."""
-    p = argparse.ArgumentParser(description=__doc__,
+    p = run_folder.OneLineParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--init", required=True, help="policy.pt to start from (e.g. a DHC policy)")
     p.add_argument("--alpha", type=evaluate.number(0, 1), default=0.0, help="starting alpha [0]")
@@ -124,9 +124,12 @@ def main(argv=None):
     p = build_parser()
     args = p.parse_args(argv)
     try:
+        if not args.out.strip():
+            raise ValueError("--out needs a folder name, got an empty one")
         if Path(args.out).exists():
             raise ValueError(f"--out {args.out} exists; choose a new folder")
         run_folder.check_output(args.csv, [args.init], "--csv")     # before an hour of fine-tuning
+        claim(args.csv)                                             # a stored result: --overwrite
         rows = tune(args.init, args.alpha, args.iterations, args.updates, args.eps, args.step,
                     args.max_move, args.tol, args.seed, args.out, args.workers)
     except (ValueError, OSError) as err:

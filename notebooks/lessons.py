@@ -68,7 +68,7 @@ def markdown(text: str):
 def build_parser() -> argparse.ArgumentParser:
     """lessons.py's command line (the parser walk of tests/test_bad_inputs.py reads it)."""
     import model
-    parser = argparse.ArgumentParser(description=__doc__,
+    parser = run_folder.OneLineParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("which", nargs="*", metavar="loss|results|gif",
                         help="the pictures to draw (default: all three)")
@@ -90,6 +90,8 @@ def main(argv=None):
     which = args.which or ["loss", "results", "gif"]
     if set(which) - {"loss", "results", "gif"}:
         parser.error(f"which: choose from loss, results, gif; got {' '.join(args.which)}")
+    if len(set(which)) < len(which):
+        parser.error(f"which: a picture named twice ({' '.join(args.which)})")
     plt.switch_backend("Agg")
     figures = ROOT / "notebooks" / "figures"
     if "loss" in which:

@@ -5,6 +5,7 @@ import dataclasses
 import io
 import os
 import pickle
+import json
 import re
 import shutil
 import zipfile
@@ -422,7 +423,7 @@ def test_json_is_written_atomically(bad, tmp_path, monkeypatch, capsys):
         raise OSError(28, "No space left on device")
     monkeypatch.setattr(model.Path, "write_text", fail)
     line, _ = cli(evaluate.main, ["--policy", "greedy", "--instances", TEST_SET, "--limit", "1",
-                                  "--max-steps", "2", "--json", str(out)], capsys)
+                                  "--max-steps", "2", "--json", str(out), "--overwrite"], capsys)
     assert "cannot write" in line and "No space left" in line
     assert out.read_text() == '{"old": 1}' and [p.name for p in tmp_path.iterdir()] == ["r.json"]
 
@@ -590,8 +591,12 @@ def _entry(module: str):
 
 
 OTHERS = [  # (module, argv, message): every entry point's one-line refusal
-    ("env", ["testsets", "--out", ""], "--out must name a folder"),
-    ("env", ["picture", "--out", " "], "--out must name a file"),
+    ("env", ["testsets", "--out", ""], "--out '': not a folder"),
+    ("env", ["testsets", "--out", "README.md"], "--out 'README.md': not a folder"),
+    ("env", ["picture", "--out", " "], "not a .png file"),
+    ("env", ["picture", "--out", "README.md/x.png"], "not a .png file"),
+    ("env", ["picture", "--agents", "4"], "docs/state.png is design.md's picture"),
+    ("env", ["movingai", "--out", "README.md"], "not a folder"),
     ("benchmarks.env_speed", ["--episodes", "0"], "--episodes: must be an integer >= 1"),
     ("benchmarks.env_speed", ["--steps", "-3"], "--steps: must be an integer >= 1"),
     ("benchmarks.train_speed", ["--reps", "0"], "--reps: must be an integer >= 1"),
@@ -956,6 +961,12 @@ def test_a_policys_declared_network_is_checked_before_any_weight_is_built(tmp_pa
                                          "advantage.bias": torch.zeros(7)}},
                      r"shape.pt: its weight advantage.bias has shape \(7,\), but its model "
                      r"config .* needs \(5,\)"),
+        "int.pt": ({**state, "model": {**state["model"],
+                                       "advantage.bias": torch.zeros(5, dtype=torch.int64)}},
+                   r"int.pt: its weight advantage.bias is torch.int64, not a float tensor"),
+        "nohead.pt": ({**state, "model_config": {k: v for k, v in state["model_config"].items()
+                                                 if k != "heads"}},
+                      r"nohead.pt: its model config is refused \(model_config lacks heads\)"),
         "missing.pt": ({**state, "model": {k: v for k, v in state["model"].items()
                                            if k != "query.weight"}},
                        r"missing.pt: its weights do not fit its own model config \(missing "
@@ -980,3 +991,85 @@ def test_a_policys_declared_network_is_checked_before_any_weight_is_built(tmp_pa
     monkeypatch.setattr(model, "_memory_bytes", lambda: 10 ** 5)
     with pytest.raises(ValueError, match=r"good.pt: .* GB, more than half of this machine's"):
         model.load_checkpoint(tmp_path / "good.pt", expect_format=None)
+
+
+def test_evaluate_json_never_replaces_other_results_unless_told(tmp_path, capsys):
+    """issue 41's second sweep: `--json results/greedy_40x40.json --limit 1` replaced the
+    stored 200-instance file. Now a file there is replaced only by results that hold all of
+    it (a rerun, wall times aside, perhaps with columns added since) or with --overwrite."""
+    out = tmp_path / "r.json"
+    base = ["--policy", "greedy", "--instances", TEST_SET, "--max-steps", "3", "--json", str(out)]
+    evaluate.main([*base, "--limit", "2"])
+    first = out.read_text()
+    evaluate.main([*base, "--limit", "2"])                   # the same command again: kept
+    assert json.loads(out.read_text())["results"][0]["steps"] == \
+        json.loads(first)["results"][0]["steps"]
+    with pytest.raises(SystemExit, match="already there with other results: nothing written"):
+        evaluate.main([*base, "--limit", "1"])
+    assert json.loads(out.read_text())["results"][0]["instances"] == 2
+    evaluate.main([*base, "--limit", "1", "--overwrite"])
+    assert json.loads(out.read_text())["results"][0]["instances"] == 1
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--sizes", "40", "40"], "--sizes: 40 given twice"),
+    (["--instances", TEST_SET, TEST_SET], "given twice; it would be played twice"),
+    (["--random", "40", "1", "--random", "40", "1"], r"--random: \(40, 1\) given twice"),
+    (["--instances", ""], "--instances: an empty file name"),
+    (["--json", ""], "--json needs a file name, got an empty one"),
+    (["--gif", "x.gif", "--limit", "1"], "--limit goes with an evaluation, not --gif"),
+    (["--limit", "x"], "--limit: must be an integer >= 1"),
+])
+def test_evaluate_refuses_repeats_empty_names_and_ignored_flags_in_one_line(argv, message):
+    import subprocess
+    import sys
+    from conftest import ROOT
+    done = subprocess.run([sys.executable, "evaluate.py", "--policy", "greedy", *argv], cwd=ROOT,
+                          capture_output=True, text=True, timeout=120)
+    lines = done.stderr.strip().splitlines()
+    assert done.returncode != 0 and len(lines) == 1 and re.search(message, lines[0]), lines
+
+
+@pytest.mark.parametrize("module, argv", [
+    ("experiments.coop", ["bogus"]), ("experiments.small_iql", ["bogus"]),
+    ("experiments.fig4", ["twins", "0.5"]), ("experiments.coop_maps", ["x"]),
+    ("experiments.movingai", ["x"]), ("experiments.crowds", ["diagnose", ""]),
+    ("experiments.small_iql", ["offline", ""]),
+    ("experiments.tune_alpha", ["--init", "x.pt", "--out", ""]),
+    ("benchmarks.env_speed", ["--steps", "x"]), ("train", ["--updates", "x"]),
+])
+def test_a_command_line_it_cannot_read_is_one_line_and_its_help_is_asked_for(module, argv):
+    import subprocess
+    import sys
+    from conftest import ROOT
+    done = subprocess.run([sys.executable, "-m", module, *argv], cwd=ROOT, capture_output=True,
+                          text=True, timeout=120)
+    lines = done.stderr.strip().splitlines()
+    assert done.returncode != 0 and len(lines) == 1 and "error" in lines[0], lines
+    if module.startswith("experiments.") and argv[0] in ("bogus", "x", "twins"):
+        helped = subprocess.run([sys.executable, "-m", module, "--help"], cwd=ROOT,
+                                capture_output=True, text=True, timeout=120)
+        assert helped.returncode == 0 and helped.stdout.count("python -m") >= 1
+
+
+def test_tune_alpha_refuses_to_replace_a_stored_table_before_any_work(tmp_path, capsys):
+    from experiments import runner, tune_alpha
+    (tmp_path / "t.csv").write_text("alpha\n0.1\n")
+    with pytest.raises(SystemExit, match="t.csv is already there"):
+        tune_alpha.main(["--init", str(evaluate.DEFAULT_CHECKPOINT), "--csv",
+                         str(tmp_path / "t.csv"), "--out", str(tmp_path / "runs")])
+    assert not (tmp_path / "runs").exists() and not runner.OVERWRITE
+
+
+def test_a_closed_stdout_after_a_finished_run_ends_quietly(tmp_path, monkeypatch):
+    """train.py's closing lines, printed after the run, to a reader that has gone (| head):
+    the sweep saw a traceback there. Now run_folder.quiet_broken_pipe ends it (exit 1)."""
+    def gone(*args, **kwargs):
+        if args and str(args[0]).startswith("done:"):
+            raise BrokenPipeError(32, "Broken pipe")
+    monkeypatch.setattr(T, "print", gone, raising=False)
+    monkeypatch.setattr(T, "quiet_broken_pipe", lambda: (_ for _ in ()).throw(SystemExit(1)))
+    with pytest.raises(SystemExit) as ended:
+        T.main(["--preset", "smoke", "--updates", "2", "--log-every", "1", "--threads", "1",
+                "--no-progress", "--out", str(tmp_path / "run")])
+    assert ended.value.code == 1 and (tmp_path / "run" / "policy.pt").is_file()

@@ -237,3 +237,21 @@ def test_its_options_and_its_refusals():
     picture = interop.parallel_env(grid, starts, goals, render_mode="rgb_array")
     picture.reset()
     assert picture.render().ndim == 3 and picture.render().dtype == np.uint8
+
+
+def test_the_shipped_movingai_files_are_what_their_seed_makes(tmp_path, monkeypatch):
+    """experiments.movingai write, into a scratch folder: byte for byte the files under
+    testsets/movingai/, each readable by env.load_movingai at its full 32 entries."""
+    from experiments import movingai
+    shipped = movingai.MOVINGAI_DIR
+    monkeypatch.setattr(movingai, "MOVINGAI_DIR", tmp_path)
+    movingai.write()
+    names = sorted(p.name for p in tmp_path.iterdir())
+    assert names == sorted(p.name for p in shipped.iterdir()) and len(names) == 2 * 26
+    assert all((tmp_path / n).read_bytes() == (shipped / n).read_bytes() for n in names)
+    grid = movingai.maze_map(np.random.default_rng(0))
+    labels = E.connected_components(grid)
+    assert len(np.unique(labels[labels >= 0])) == 1          # a maze: one component
+    for name in movingai.MAPS:
+        map_file, scens = movingai.paths(name)
+        E.load_movingai(map_file, scens[-1], movingai.ENTRIES)
