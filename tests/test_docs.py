@@ -75,6 +75,7 @@ GROUPS = {
     "The cooperation benchmark: pure IQL where someone must give way": (
         "benchmark", "first_rung", "second_rung", "pilots", "mixture", "bay", "pocket", "door",
         "near_control", "bay_dose"),
+    "Elsewhere: MovingAI maps, POGEMA's metrics, PettingZoo": ("movingai",),
 }
 """the index's sections, each study page in one of them, in reading order"""
 
