@@ -670,14 +670,11 @@ def _text(path, what: str) -> list:
 
 def read_movingai_map(path) -> np.ndarray:
     """(H, W) uint8, 1 = obstacle, from a MovingAI .map file."""
-    lines, head = _text(path, "map"), {}
-    for at, line in enumerate(lines):
-        key, _, value = line.strip().partition(" ")
-        if key == "map":
-            break
-        head[key] = value.strip()
-    else:
+    lines = _text(path, "map")
+    at = next((k for k, line in enumerate(lines) if line.strip() == "map"), None)
+    if at is None:
         raise ValueError(f"map {path}: no 'map' line (the header is type, height, width, map)")
+    head = {k: v.strip() for k, _, v in (line.strip().partition(" ") for line in lines[:at])}
     H, W = (int(head[k]) if head.get(k, "").isdigit() else 0 for k in ("height", "width"))
     if not (0 < H <= MAX_MAP_SIDE and 0 < W <= MAX_MAP_SIDE):
         raise ValueError(f"map {path}: its header needs 'height H' and 'width W' from 1 to "
@@ -850,12 +847,14 @@ def build_parser() -> argparse.ArgumentParser:
     ts.add_argument("--out", default=str(TESTSET_DIR), help="folder for the npz files")
     pic = sub.add_parser("picture", help="render instance 0 of a shipped test set to a PNG")
     pic.add_argument("--size", type=int, default=40, choices=sorted(TESTSET_AGENTS))
-    pic.add_argument("--agents", type=int, default=16,
-                     choices=sorted({n for ns in TESTSET_AGENTS.values() for n in ns}))
+    pic.add_argument("--agents", type=int, default=16, choices=sorted(set(sum(
+        TESTSET_AGENTS.values(), ()))))
     pic.add_argument("--out", default="docs/state.png")
     mai = sub.add_parser("movingai", help="write the shipped test sets as MovingAI .map/.scen")
     mai.add_argument("--out", required=True, help="their folder (a .map and .scen an instance)")
     mai.add_argument("--sizes", nargs="+", type=int, default=[40], choices=sorted(TESTSET_AGENTS))
+    for p in (parser, ts, pic, mai):              # a refusal is one line, as everywhere
+        p.error = lambda message, p=p: p.exit(2, f"{p.prog}: error: {message}\n")
     return parser
 
 

@@ -1037,6 +1037,7 @@ def test_evaluate_refuses_repeats_empty_names_and_ignored_flags_in_one_line(argv
     ("experiments.small_iql", ["offline", ""]),
     ("experiments.tune_alpha", ["--init", "x.pt", "--out", ""]),
     ("benchmarks.env_speed", ["--steps", "x"]), ("train", ["--updates", "x"]),
+    ("env", ["picture", "--size", "3"]), ("env", ["bogus"]), ("evaluate", ["--map", "x.map"]),
 ])
 def test_a_command_line_it_cannot_read_is_one_line_and_its_help_is_asked_for(module, argv):
     import subprocess
