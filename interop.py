@@ -18,6 +18,9 @@ the term (None where the agent had no neighbour). The episode ends for every age
 once, as in DHC: all on their goals at the same step (terminated) or `max_steps`
 (truncated).
 
+`pettingzoo.utils.parallel_to_aec(par)` makes it the turn-by-turn AEC API (both pass
+pettingzoo's API tests, tests/test_interop.py).
+
 Only pettingzoo and gymnasium (pure Python) are needed beside the project; POGEMA is not
 (its pins clash with this repository's numpy): its conventions are followed instead, and
 its metric names are evaluate.py's (docs/design.md §8).

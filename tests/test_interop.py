@@ -167,7 +167,13 @@ def test_the_parallel_env_passes_pettingzoos_own_api_and_seed_tests(capsys):
         warnings.simplefilter("error")              # any of the test's warnings fails too
         parallel_api_test(par, num_cycles=300)
     parallel_seed_test(lambda: interop.parallel_env(*instance()))
-    assert "Passed Parallel API test" in capsys.readouterr().out
+    from pettingzoo.test import api_test
+    from pettingzoo.utils import parallel_to_aec
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")             # the AEC test's notes on Box bounds etc.
+        api_test(parallel_to_aec(interop.parallel_env(*instance())), num_cycles=200)
+    out = capsys.readouterr().out
+    assert "Passed Parallel API test" in out and "Passed API test" in out
 
 
 @pytest.mark.parametrize("term, alpha", [("max", cors.PAPER_ALPHA), ("max", 0.5),
