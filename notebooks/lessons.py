@@ -1,11 +1,9 @@
-"""The notebooks' tables and figures: one file a notebook, lessons_01.py to lessons_04.py
-(each notebook imports its own as `lessons`), and here what they share (the action names,
-the colours, a small map's axes, markdown tables) and the stored pictures' command.
-
-The method lives in the project's modules (env, cors, evaluate, experiments); the lessons
-files only run them on the notebooks' examples, print their numbers and draw them. Every
-drawing function returns its matplotlib Figure, made with pyplot so that a notebook shows
-it inline.
+"""The notebooks' tables and figures live in one file a notebook, lessons_01.py to
+lessons_04.py (each notebook imports its own as `lessons`; what they share is
+lessons_shared.py's). The method lives in the project's modules (env, cors, evaluate,
+experiments); the lessons files only run them on the notebooks' examples, print their
+numbers and draw them. Every drawing function returns its matplotlib Figure, made with
+pyplot so that a notebook shows it inline. This file draws the stored pictures:
 
     python notebooks/lessons.py            # the stored pictures that docs/ shows:
         notebooks/figures/loss_comparison.png    (notebook 02, part 2)
@@ -16,54 +14,13 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-if str(ROOT) not in sys.path:          # run as `python notebooks/lessons.py`
-    sys.path.insert(0, str(ROOT))
-
-try:
-    import matplotlib.pyplot as plt    # noqa: E402
-except ValueError as err:              # MPLBACKEND names no backend: one line, not a trace
-    if __name__ != "__main__":
-        raise
+try:                                    # first: it puts the repository on sys.path
+    from lessons_shared import ROOT, plt
+except ValueError as err:               # MPLBACKEND names no backend: one line, not a trace
     sys.exit(f"error: matplotlib: {' '.join(str(err).split())[:240]} (unset MPLBACKEND?)")
+import run_folder                       # noqa: E402
 
-import env                             # noqa: E402
-import run_folder                      # noqa: E402
-
-S, U, D, L, R = range(5)               # env.ACTIONS order
-NAMES = list(env.ACTIONS)
-RED, BLUE = "tab:red", "tab:blue"      # Eq. 2 (average) and Eq. 5 (max) in every figure of 02
-LABEL_BOX = dict(boxstyle="round,pad=0.12", fc="white", ec="none", alpha=0.9)
-
-
-# ============================================================== shared by the notebooks
-
-def grid_axes(grid_env, cell: float = 0.85, title: str = "", ax=None):
-    """env.render of a small map at `cell` inches a cell, so labels have room."""
-    H, W = grid_env.obstacles.shape
-    if ax is None:
-        _, ax = plt.subplots(figsize=(cell * W + 0.4, cell * H + 0.6))
-    env.render(grid_env, ax, title=title)
-    ax.title.set_fontsize(10)
-    return ax
-
-
-def markdown(text: str):
-    """Text with markdown tables (what `compare` prints) for display: each
-    plain line its own paragraph, each table a block of its own."""
-    from IPython.display import Markdown
-    blocks = []
-    for line in text.splitlines():
-        if blocks and line.startswith("|") and blocks[-1].startswith("|"):
-            blocks[-1] += "\n" + line
-        elif line.strip():
-            blocks.append(line)
-    return Markdown("\n\n".join(blocks))
-
-
-# ============================================================== the stored pictures
 
 def build_parser() -> argparse.ArgumentParser:
     """lessons.py's command line (the parser walk of tests/test_bad_inputs.py reads it)."""

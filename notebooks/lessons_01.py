@@ -1,16 +1,16 @@
 """Notebook 01, worked examples: its tables and figures. notebooks/01_worked_examples.ipynb
 calls these, one call a cell (`import lessons_01 as lessons`); the method lives in the
 project's modules, this file only runs them on the notebook's examples, prints their
-numbers and draws them. The drawing pieces the notebooks share, and the stored pictures'
-command, are lessons.py's."""
+numbers and draws them. The drawing pieces the notebooks share are lessons_shared.py's;
+the stored pictures' command is lessons.py."""
 from __future__ import annotations
 
 import numpy as np
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
-# lessons first: it puts the repository on sys.path
-from lessons import plt, S, U, D, L, R, NAMES, LABEL_BOX, grid_axes
+# lessons_shared first: it puts the repository on sys.path
+from lessons_shared import plt, S, U, D, L, R, NAMES, LABEL_BOX, grid_axes
 import cors
 import env
 

@@ -2,7 +2,7 @@
 figures. notebooks/02_instability_and_loss.ipynb calls these, one call a cell (`import
 lessons_02 as lessons`); the method lives in the project's modules, this file only runs
 them on the notebook's examples, prints their numbers and draws them. The drawing pieces
-the notebooks share, and the stored pictures' command, are lessons.py's."""
+the notebooks share are lessons_shared.py's; the stored pictures' command is lessons.py."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 from matplotlib.ticker import MaxNLocator, NullLocator
 
-# lessons first: it puts the repository on sys.path
-from lessons import plt, RED, BLUE, grid_axes
+# lessons_shared first: it puts the repository on sys.path
+from lessons_shared import plt, RED, BLUE, grid_axes
 import cors
 import env
 

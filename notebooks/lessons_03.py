@@ -1,16 +1,16 @@
 """Notebook 03, the results: its tables and figures. notebooks/03_results.ipynb calls these,
 one call a cell (`import lessons_03 as lessons`); the method lives in the project's
 modules, this file only runs them on the notebook's examples, prints their numbers and
-draws them. The drawing pieces the notebooks share, and the stored pictures' command, are
-lessons.py's."""
+draws them. The drawing pieces the notebooks share are lessons_shared.py's; the stored
+pictures' command is lessons.py."""
 from __future__ import annotations
 
 import numpy as np
 from matplotlib.patches import FancyArrowPatch
 from matplotlib.ticker import MaxNLocator, NullLocator
 
-# lessons first: it puts the repository on sys.path
-from lessons import ROOT, plt, markdown
+# lessons_shared first: it puts the repository on sys.path
+from lessons_shared import ROOT, plt, markdown
 import cors
 import env
 import run_folder

@@ -2,15 +2,15 @@
 notebooks/04_cooperation.ipynb calls these, one call a cell (`import lessons_04 as
 lessons`); the method lives in the project's modules, this file only runs them on the
 notebook's examples, prints their numbers and draws them. The drawing pieces the notebooks
-share, and the stored pictures' command, are lessons.py's."""
+share are lessons_shared.py's."""
 from __future__ import annotations
 
 import numpy as np
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
-# lessons first: it puts the repository on sys.path
-from lessons import ROOT, markdown, plt  # noqa: F401 -- markdown: notebook 04's
+# lessons_shared first: it puts the repository on sys.path
+from lessons_shared import ROOT, markdown, plt  # noqa: F401 -- markdown: notebook 04's
 import env
 import run_folder
 
