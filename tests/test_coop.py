@@ -700,3 +700,32 @@ def test_the_transfer_table_refuses_a_torn_file_and_an_unknown_arm(tmp_path, mon
         T.table()
     with pytest.raises(ValueError, match=r"\['nosucharm'\] is no arm"):
         T.main(["play", "bay", "--arms", "none,nosucharm"])
+
+
+def test_bay_sym_trains_on_the_eight_orientations_its_rule_states(tmp_path, monkeypatch):
+    """experiments.bay_sym (docs/experiments/bay_sym.md): its files are bay's splits in the
+    corridor's eight symmetries, byte for byte what `write` makes; its flags are coop's recipe
+    with those files and the stated budget; a line it cannot read is refused."""
+    import env
+    from experiments import bay_sym, coop_maps
+    shipped = bay_sym.DATA
+    monkeypatch.setattr(bay_sym, "DATA", tmp_path)
+    bay_sym.write()
+    for split in ("train", "val"):
+        names = sorted(p.name for p in (tmp_path / split).iterdir())
+        assert names == sorted(f"{o}.npz" for o in bay_sym.ORIENTATIONS)
+        base = env.load_instances(coop_maps.split_path(split, "bay"))
+        for name in names:
+            made, stored = (env.load_instances(d / split / name) for d in (tmp_path, shipped))
+            assert all((a == b).all() for a, b in zip(made, stored))
+            grid, starts, goals = made
+            assert len(grid) == len(base[0]) and sorted(grid.shape[1:]) == [2, 11]
+            assert (grid.sum((1, 2)) == base[0].sum((1, 2))).all()        # the same corridor
+    monkeypatch.setattr(bay_sym, "DATA", shipped)
+    flags = bay_sym.flags("max0.5")
+    assert flags[flags.index("--updates", len(coop.RECIPE)) + 1] == "2400"
+    assert "testsets/coop/bay_sym/train" in flags and "testsets/coop/bay_sym/val" in flags
+    with pytest.raises(ValueError, match="unknown or no arms"):
+        bay_sym.main(["run", "near0.5", "--seeds", "0"])
+    with pytest.raises(ValueError, match="not a command of experiments.bay_sym"):
+        bay_sym.main(["bogus"])
