@@ -188,6 +188,8 @@ def shaping(policy=CHECKPOINTS["max"]) -> dict:
     net, saved = model.load_policy(policy)
     cfg = train.Config.from_dict(saved)
     val = evaluate.Validation(cfg)
+    print(f"{policy}: its validation episodes, step by step (a few minutes)...", file=sys.stderr,
+          flush=True)
     out = {}
     for n, envs in val.envs.items():
         with_term, steps, gap = 0, 0, []

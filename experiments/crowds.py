@@ -219,6 +219,8 @@ def table():
     if not rows:
         sys.exit("no run yet: python -m experiments.crowds run ft-control")
     for policy in ("greedy", "pibt"):
+        print(f"{policy}: on the 32- and 64-agent test sets, with and without the escape "
+              "(a minute or two)...", file=sys.stderr, flush=True)
         crowd, escaped = evaluation(policy), evaluation(policy, escape=5)
         rows.append(dict(run=policy, lever="no learning", value="", flags="", updates="",
                          val4="", val8="", val16="",
