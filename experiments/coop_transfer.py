@@ -198,7 +198,7 @@ def table() -> dict:
     got = {}
     for r in rows:
         got.setdefault((r["map"], r["geometry"], r["arm"]), {})[int(r["seed"])] = float(r["success"])
-    out = {}
+    out, clipped = {}, False
     for name in MAPS:
         arms = [a for a in coop.STUDIES[name] if (name, "trained", a) in got]
         if not arms:
@@ -221,9 +221,15 @@ def table() -> dict:
                 p = stats.paired_seeds([got[name, geometry, b][s] for s in common],
                                        [got[name, geometry, a][s] for s in common])
                 out[name, geometry, a, b] = p
-                cells.append(f"{100 * p['mean_diff']:+.1f} [{100 * p['ci_low']:+.1f}, "
-                             f"{100 * p['ci_high']:+.1f}] p {p['p']:.3f} ({p['seeds']})")
+                low, high = (min(max(100 * p[k], -100.0), 100.0) for k in ("ci_low", "ci_high"))
+                mark = "*" if (low, high) != (100 * p["ci_low"], 100 * p["ci_high"]) else ""
+                clipped |= bool(mark)
+                cells.append(f"{100 * p['mean_diff']:+.1f} [{low:+.1f}, {high:+.1f}]{mark} "
+                             f"p {p['p']:.3f} ({p['seeds']})")
             print(f"| {geometry} | " + " | ".join(cells) + " |")
+    if clipped:
+        print("\n* the t interval clipped to ±100 points, the range of a difference of two "
+              "success rates")
     return out
 
 

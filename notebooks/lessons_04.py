@@ -124,6 +124,48 @@ def bay_episodes(policies=None, split=BAY_EPISODE["split"], index=BAY_EPISODE["i
     return fig, out
 
 
+TRANSFER_EPISODE = dict(policy="results/coop/bay/policies/max0.5_s0.pt", index=0, steps=12)
+"""notebook 04 part 8: a bay policy of Eq. 5 at alpha 0.5 on one transfer-split instance, as
+drawn and mirrored"""
+
+
+def transfer_episodes(policy=TRANSFER_EPISODE["policy"], index=TRANSFER_EPISODE["index"],
+                      geometries=("trained", "mirror"), steps=TRANSFER_EPISODE["steps"]):
+    """Transfer-split instance `index` of bay in each of `geometries` (the same draw, moved),
+    played greedily by one stored policy: a column per geometry, a row per step from t = 0
+    until both episodes end (at most `steps`), a legend. Returns (figure, {geometry: (solved,
+    steps)})."""
+    import evaluate
+    from experiments import coop, coop_transfer
+    from experiments.runner import small_map_policy
+    net, runs = small_map_policy(ROOT / policy), {}
+    for geometry in geometries:
+        maps, starts, goals = (x[index:index + 1] for x in
+                               env.load_instances(coop_transfer.path("bay", geometry)))
+        r = evaluate.run_envs(evaluate.make_envs(maps, starts, goals, coop.STEPS), net,
+                              record=True)
+        runs[geometry] = (maps[0], goals[0], np.stack(r.positions)[:, 0], bool(r.solved[0]),
+                          int(r.steps[0]))
+    rows = min(steps, max(len(trail) for _, _, trail, _, _ in runs.values()))
+    fig, axes = plt.subplots(rows, len(runs), squeeze=False,
+                             figsize=(4.2 * len(runs), 0.62 * rows + 1.2))
+    for column, (geometry, (grid, goals, trail, solved, length)) in zip(axes.T, runs.items()):
+        for t, ax in enumerate(column):
+            env.render(env.GridEnv(grid, trail[min(t, len(trail) - 1)], goals), ax, title="")
+            ax.set_ylabel(f"t = {t}", rotation=0, ha="right", va="center", fontsize=8)
+        column[0].set_title(f"{geometry}: " + (f"solved in {length} steps" if solved else
+                                               f"not solved in {coop.STEPS}"), fontsize=10)
+    colours = env.agent_colours(2)
+    handles = [Line2D([], [], marker="o", ls="", color=colours[i], ms=9, label=f"agent {i}")
+               for i in range(2)] + [
+               Line2D([], [], marker="s", ls="", mfc="none", mec=colours[i], ms=9,
+                      label=f"agent {i}'s goal") for i in range(2)] + [
+               Patch(color="0.3", label="wall")]
+    fig.legend(handles=handles, loc="lower center", ncol=5, fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0.05, 1, 1))
+    return fig, {g: (run[3], run[4]) for g, run in runs.items()}
+
+
 def coop_references_table(split: str = "test") -> str:
     """The reference rows (results/coop/references_SPLIT.json) as a markdown table."""
     import json
