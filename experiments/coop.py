@@ -288,15 +288,19 @@ def study_table(name: str) -> dict:
     print(f"| arm | seeds | success per seed | mean ± 95 % t | steps | the right agent gives way | "
           f"agent 0 gives way | updates to {THRESHOLD:.0%} validation |")
     print("|---|---|---|---|---|---|---|---|")
+    rows = []
     for arm, by_seed in done.items():
         seeds = sorted(by_seed)
-        print(f"| {arm} | {len(seeds)} | "
-              + " ".join(f"{100 * by_seed[s]['success']:.1f}" for s in seeds)
-              + f" | {interval([by_seed[s]['success'] for s in seeds], 100, '%')} | "
-              f"{interval([by_seed[s]['steps'] for s in seeds], 1, '')} | "
-              f"{interval([by_seed[s]['right_agent_gives_way'] for s in seeds], 100, '%')} | "
-              f"{interval([by_seed[s]['agent0_gives_way'] for s in seeds], 100, '%')} | "
-              + reached(by_seed, seeds) + " |")
+        rows.append(f"| {arm} | {len(seeds)} | "
+                    + " ".join(f"{100 * by_seed[s]['success']:.1f}" for s in seeds)
+                    + f" | {interval([by_seed[s]['success'] for s in seeds], 100, '%')} | "
+                    f"{interval([by_seed[s]['steps'] for s in seeds], 1, '')} | "
+                    f"{interval([by_seed[s]['right_agent_gives_way'] for s in seeds], 100, '%')}"
+                    f" | {interval([by_seed[s]['agent0_gives_way'] for s in seeds], 100, '%')} | "
+                    + reached(by_seed, seeds) + " |")
+    print("\n".join(rows))
+    if any("%*" in row for row in rows):
+        print(f"\n{OUT_OF_RANGE}")
     paired = []
     for arm in done:
         for against in ("none",) + ((CONTROLS[arm],) if arm in CONTROLS else ()):
@@ -332,8 +336,11 @@ def study_table(name: str) -> dict:
         print("| arm | against | seeds | difference | 95 % interval | p |")
         print("|---|---|---|---|---|---|")
         for p in paired:
+            low, high, mark = stats.clipped_points(p)
             print(f"| {p['arm']} | {p['against']} | {p['seeds']} | {100 * p['mean_diff']:+.1f} | "
-                  f"[{100 * p['ci_low']:+.1f}, {100 * p['ci_high']:+.1f}] | {p['p']:.3f} |")
+                  f"[{low:+.1f}, {high:+.1f}]{mark} | {p['p']:.3f} |")
+        if any(stats.clipped_points(p)[2] for p in paired):
+            print(f"\n{stats.CLIPPED}")
     return done
 
 
@@ -405,8 +412,9 @@ def bay_dose(figure=ROOT / "docs" / "bay_dose.png") -> list:
         if a in complete and b in complete:
             p = stats.paired_seeds([success[b][s] for s in DOSE_SEEDS],
                                    [success[a][s] for s in DOSE_SEEDS])
+            low, high, mark = stats.clipped_points(p)
             print(f"| {dose_arm(a)} | {dose_arm(b)} | {100 * p['mean_diff']:+.1f} | "
-                  f"[{100 * p['ci_low']:+.1f}, {100 * p['ci_high']:+.1f}] | {p['p']:.3f} |")
+                  f"[{low:+.1f}, {high:+.1f}]{mark} | {p['p']:.3f} |")
     from matplotlib.figure import Figure       # no pyplot: the caller's backend is left alone
     fig = Figure(figsize=(6.4, 3.6))
     ax = fig.subplots()
@@ -500,14 +508,21 @@ def exploring_success(name: str, arm: str, seed: int, upto: int = 200) -> float:
     return float(log["success"][rows].mean()) if rows.any() else float("nan")
 
 
+OUT_OF_RANGE = ("* the t interval leaves 0-100 %: with few seeds, or seeds at the floor or "
+                "the ceiling, it is no summary; read the seeds")
+"""the footnote of a table with a starred cell (`interval`)"""
+
+
 def interval(values, scale: float = 1.0, unit: str | None = None) -> str:
-    """mean ± 95 % t half-width over seeds; with `unit`, times `scale` to one decimal."""
+    """mean ± 95 % t half-width over seeds; with `unit`, times `scale` to one decimal. A
+    share in % whose interval leaves 0-100 is starred (OUT_OF_RANGE says why)."""
     values = scale * np.asarray([v for v in values if np.isfinite(v)], float)
     spec = ".3f" if unit is None else ".1f"
-    unit = f" {unit}" if unit else ""
     if len(values) < 2:
-        return f"{values.mean():{spec}}{unit}" if len(values) else "-"
-    return f"{values.mean():{spec}} ± {stats.t_half_width(values):{spec}}{unit}"
+        return f"{values.mean():{spec}}{' ' + unit if unit else ''}" if len(values) else "-"
+    mean, half = values.mean(), stats.t_half_width(values)
+    star = "*" if unit == "%" and (mean - half < -1e-9 or mean + half > 100 + 1e-9) else ""
+    return f"{mean:{spec}} ± {half:{spec}}{' ' + unit if unit else ''}{star}"
 
 
 def verdict(ci_low: float, ci_high: float) -> str:

@@ -221,15 +221,13 @@ def table() -> dict:
                 p = stats.paired_seeds([got[name, geometry, b][s] for s in common],
                                        [got[name, geometry, a][s] for s in common])
                 out[name, geometry, a, b] = p
-                low, high = (min(max(100 * p[k], -100.0), 100.0) for k in ("ci_low", "ci_high"))
-                mark = "*" if (low, high) != (100 * p["ci_low"], 100 * p["ci_high"]) else ""
+                low, high, mark = stats.clipped_points(p)
                 clipped |= bool(mark)
                 cells.append(f"{100 * p['mean_diff']:+.1f} [{low:+.1f}, {high:+.1f}]{mark} "
                              f"p {p['p']:.3f} ({p['seeds']})")
             print(f"| {geometry} | " + " | ".join(cells) + " |")
     if clipped:
-        print("\n* the t interval clipped to ±100 points, the range of a difference of two "
-              "success rates")
+        print(f"\n{stats.CLIPPED}")
     return out
 
 

@@ -88,3 +88,15 @@ def paired_seeds(a, b) -> dict:
     flipped = np.abs((signs * d).mean(1))
     p = float((flipped >= abs(mean) - 1e-12).mean())
     return dict(seeds=k, mean_diff=mean, ci_low=mean - half, ci_high=mean + half, p=p)
+
+
+def clipped_points(p: dict) -> tuple:
+    """(low, high, mark) of paired_seeds' t interval of a difference of two success rates,
+    in points: clipped to the ±100 such a difference can take, `mark` "*" where it was."""
+    low, high = (100 * p[k] for k in ("ci_low", "ci_high"))
+    clipped = (max(low, -100.0), min(high, 100.0))
+    return (*clipped, "*" if clipped != (low, high) else "")
+
+
+CLIPPED = "* the t interval clipped to ±100 points, the range of a difference of two success rates"
+

@@ -17,7 +17,8 @@ import run_folder
 
 def coop_maps_figure(split: str = "test", index: int = 0):
     """Every benchmark map with instance `index` of its `split`: discs the starts, squares
-    the goals, the give-way cells hatched."""
+    the goals, hatched the cells that tell who gave way (the side cell of bay and pocket,
+    the doorway of door)."""
     import env
     from experiments import coop_maps
     fig, axes = plt.subplots(2, 4, figsize=(13, 7))
@@ -32,7 +33,7 @@ def coop_maps_figure(split: str = "test", index: int = 0):
                 ax.add_patch(plt.Rectangle((c - 0.5, r - 0.5), 1, 1, fill=False, hatch="///",
                                            ec="tab:red", lw=0))
     axes[-1].legend(handles=[Patch(fill=False, hatch="///", ec="tab:red", lw=0,
-                                   label="give-way cell (bay, pocket, door)"),
+                                   label="bay, pocket: the side cell; door: the doorway"),
                              Line2D([], [], marker="o", ls="", color="tab:blue", ms=10,
                                     label="an agent at its start (its number)"),
                              Line2D([], [], marker="s", ls="", mfc="none", mec="tab:blue", ms=10,

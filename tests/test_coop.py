@@ -253,7 +253,8 @@ def test_bay_table_pairs_seeds_and_counts_who_gives_way(tmp_path, monkeypatch, c
     done = coop.bay_table()
     out = capsys.readouterr().out
     assert done["max0.5"][1]["success"] == 0.75 and done["none"][2]["success"] == 0.0
-    assert "| none | 3 | 50.0 25.0 0.0 | 25.0 ± 62.1 % |" in out
+    assert "| none | 3 | 50.0 25.0 0.0 | 25.0 ± 62.1 %* |" in out
+    assert "* the t interval leaves 0-100 %" in out          # the star explained
     assert "| max0.5 | none | 3 | +50.0 | [+50.0, +50.0] | 0.250 |" in out   # 2 of 8 sign patterns
     assert "| near0.5 | none | 3 | +41.7 |" in out
     assert "| near0.5 | max0.5 | 3 | -8.3 |" in out         # the control, read against Eq. 5 too
