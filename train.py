@@ -600,8 +600,11 @@ def initial_network(cfg: Config, device, init: bool = True) -> Network:
     of the policy in cfg.init when it names one (same architecture)."""
     net = Network(cfg.model_config()).to(device)
     if init and cfg.init:
-        source, _ = load_policy(cfg.init, check_config=lambda d: Config.from_dict(d).check(),
-                                expect=net.config)
+        try:
+            source, _ = load_policy(cfg.init, check_config=lambda d: Config.from_dict(d).check(),
+                                    expect=net.config)
+        except ValueError as err:
+            raise ValueError(f"--init {err}") from None
         net.load_state_dict(source.state_dict())
     return net
 
