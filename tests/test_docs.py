@@ -74,7 +74,7 @@ GROUPS = {
         "alpha_search", "speed"),
     "The cooperation benchmark: pure IQL where someone must give way": (
         "benchmark", "first_rung", "second_rung", "pilots", "mixture", "bay", "pocket", "door",
-        "near_control", "bay_dose", "bay_sym"),
+        "near_control", "bay_dose", "bay_sym", "second_start"),
     "Elsewhere: MovingAI maps, POGEMA's metrics, PettingZoo": ("movingai",),
 }
 """the index's sections, each study page in one of them, in reading order"""
