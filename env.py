@@ -671,10 +671,11 @@ def _text(path, what: str) -> list:
 def read_movingai_map(path) -> np.ndarray:
     """(H, W) uint8, 1 = obstacle, from a MovingAI .map file."""
     lines = _text(path, "map")
-    at = next((k for k, line in enumerate(lines) if line.strip() == "map"), None)
+    at = next((k for k, line in enumerate(lines) if line.strip().lower() == "map"), None)
     if at is None:
         raise ValueError(f"map {path}: no 'map' line (the header is type, height, width, map)")
-    head = {k: v.strip() for k, _, v in (line.strip().partition(" ") for line in lines[:at])}
+    head = {k.lower(): v for k, v in ((line.split(None, 1) + [""])[:2] for line in lines[:at]
+                                      if line.strip())}
     H, W = (int(head[k]) if head.get(k, "").isdigit() else 0 for k in ("height", "width"))
     if not (0 < H <= MAX_MAP_SIDE and 0 < W <= MAX_MAP_SIDE):
         raise ValueError(f"map {path}: its header needs 'height H' and 'width W' from 1 to "
@@ -694,15 +695,13 @@ def read_movingai_map(path) -> np.ndarray:
 def read_movingai_scen(path) -> np.ndarray:
     """(k, 6) int: width, height, start x, start y, goal x, goal y of each entry of a .scen
     file (its bucket, map name and optimal length are not needed)."""
-    lines = [line for line in _text(path, "scenario") if line.strip()]
-    if lines and lines[0].split()[0].lower() == "version":
-        lines = lines[1:]
-    entries = []
+    lines = [line.strip() for line in _text(path, "scenario") if line.strip()]
+    entries, lines = [], lines[lines[0].split()[0].lower() == "version":] if lines else []
     for at, line in enumerate(lines):
         fields = line.split("\t") if "\t" in line else line.split()
         if len(fields) != 9 or not all(f.lstrip("-").isdigit() for f in fields[2:8]):
             raise ValueError(f"scenario {path}: entry {at + 1} is not 'bucket map width height "
-                             f"start_x start_y goal_x goal_y optimal': {line.strip()[:80]!r}")
+                             f"start_x start_y goal_x goal_y optimal': {line[:80]!r}")
         entries.append([int(f) for f in fields[2:8]])
     if not entries:
         raise ValueError(f"scenario {path}: no entries")

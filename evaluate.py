@@ -209,7 +209,9 @@ def evaluate_file(path, policy, max_steps=None, conflict="paper", limit=None,
     bound = lower_bound(envs)
     result = run_envs(envs, policy, progress, desc=Path(path).name, epsilon=epsilon,
                       escape=escape, random_ties=random_ties, seed=seed)
-    return dict(file=relative(path), size=size, agents=starts.shape[1], instances=len(maps),
+    H, W = maps.shape[1:]
+    return dict(file=relative(path), size=size if H == W else f"{H}x{W}",
+                agents=starts.shape[1], instances=len(maps),
                 max_steps=max_steps, success=float(result.solved.mean()),
                 average_steps=float(result.steps.mean()), lower_bound=bound,
                 arrived=float(result.arrived.mean()),

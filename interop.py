@@ -82,7 +82,11 @@ class CoRSParallelEnv(ParallelEnv):
         as gymnasium environments do."""
         options, grid = options or {}, self._grid
         if "instance" in options:
-            grid = self._make(*options["instance"])
+            instance = options["instance"]
+            if not isinstance(instance, (tuple, list)) or len(instance) != 3:
+                raise ValueError("options['instance'] must be (obstacles, starts, goals), got "
+                                 f"{type(instance).__name__}")
+            grid = self._make(*instance)
         elif "size" in options:
             grid = self._make(*env.random_instance(
                 np.random.default_rng(seed), options["size"], len(self.possible_agents),

@@ -53,6 +53,8 @@ def test_movingai_files_read_with_x_the_column_and_y_the_row(tmp_path):
     (MAP, SCEN.replace("0\tm.map\t5\t3\t4\t0\t0\t0\t4", "0\tm.map\t5\t3\t4\t0\t0\t0"), 1,
      "entry 1 is not 'bucket map width height"),
     (MAP, "version 1\n", 1, "no entries"),
+    (MAP.replace("height 3", "Height\t3").replace("map\n", "Map\n"), SCEN.replace("\t4\n", "\t4\t\n"),
+     4, "3 entries, fewer than"),                  # any case, tabs, a trailing tab: still read
     (MAP, SCEN, 0, "agents must be an integer >= 1"),
 ])
 def test_a_bad_movingai_file_is_refused_with_one_line(tmp_path, map_text, scen_text, agents,
@@ -219,6 +221,8 @@ def test_its_options_and_its_refusals():
     a, _ = par.reset(seed=4, options={"size": 12, "density": 0.2})
     b, _ = par.reset(seed=4, options={"size": 12, "density": 0.2})
     assert all((a[k] == b[k]).all() for k in a)
+    with pytest.raises(ValueError, match=r"options\['instance'\] must be \(obstacles, starts"):
+        par.reset(options={"instance": "junk"})
     with pytest.raises(ValueError, match="has 2 agents; this environment was made for 4"):
         par.reset(options={"instance": instance(agents=2)})
     par.reset()
