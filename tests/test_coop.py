@@ -730,3 +730,20 @@ def test_bay_sym_trains_on_the_eight_orientations_its_rule_states(tmp_path, monk
         bay_sym.main(["run", "near0.5", "--seeds", "0"])
     with pytest.raises(ValueError, match="not a command of experiments.bay_sym"):
         bay_sym.main(["bogus"])
+
+
+def test_second_start_is_the_bay_recipe_from_another_start():
+    """experiments.second_start (docs/experiments/second_start.md): the bay study's flags with
+    only --init changed; it refuses to run before its start is there."""
+    from experiments import second_start
+    from experiments.runner import ROOT
+    for arm in second_start.ARMS:
+        mine, bay = second_start.flags(arm), coop.RECIPE + coop.ARMS[arm] + coop.alone("bay")
+        differ = [k for k, (a, b) in enumerate(zip(mine, bay)) if a != b]
+        assert len(mine) == len(bay) and len(differ) == 1
+        assert mine[differ[0] - 1] == "--init" and mine[differ[0]] == second_start.START2
+    if not (ROOT / second_start.START2).is_file():
+        with pytest.raises(ValueError, match="is not there yet"):
+            second_start.main(["run", "none", "--seeds", "0"])
+    with pytest.raises(ValueError, match="unknown or no arms"):
+        second_start.main(["run", "near0.5"])

@@ -1,0 +1,104 @@
+"""A second starting policy (issue 40, docs/experiments/second_start.md): bay's primary pair,
+`none` and `max0.5`, from the second rung's policy at seed 1 instead of `coop.START`.
+
+    python -m experiments.small_iql run two-gamma95-init-ep64 --seeds 1   # the second start
+    python -m experiments.second_start run none max0.5 --seeds 0-4
+    python -m experiments.second_start table     # max0.5 - none paired, beside the first start
+
+Each finished seed leaves results/coop/second_start/ARM_sSEED.json (bay's test split,
+instance by instance), its validation log under logs/ and its policy under policies/.
+"""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+import run_folder
+from experiments import coop, stats
+from experiments.runner import (ROOT, cli, distinct, no_arguments, provenance, small_map_policy,
+                                split_seeds, train_run, usage)
+
+NAME = "second_start"
+START2 = "results/small_iql/policies/two-gamma95-init-ep64_s1.pt"
+"""the second start: the second rung's recipe at seed 1, its last policy (second_start.md)"""
+RESULTS = coop.RESULTS / NAME
+ARMS, SEEDS = ("none", "max0.5"), range(5)
+
+
+def flags(arm: str) -> list:
+    """The bay study's recipe and arm, from START2 instead of coop.START."""
+    recipe = list(coop.RECIPE)
+    recipe[recipe.index("--init") + 1] = START2
+    return recipe + coop.ARMS[arm] + coop.alone("bay")
+
+
+def run(arm: str, seed: int):
+    if not (ROOT / START2).is_file():
+        raise ValueError(f"{START2} is not there yet: python -m experiments.small_iql run "
+                         "two-gamma95-init-ep64 --seeds 1, then copy its policy.pt there")
+    given, where = flags(arm), provenance()
+    out = train_run(given + ["--seed", str(seed)], ROOT / "runs" / f"coop_{NAME}" / f"{arm}_s{seed}",
+                    RESULTS / "logs" / f"{arm}_s{seed}.csv",
+                    claims=(RESULTS / f"{arm}_s{seed}.json",
+                            RESULTS / "policies" / f"{arm}_s{seed}.pt"))
+    net = small_map_policy(out / "policy.pt")
+    result = dict(arm=arm, seed=seed, flags=given, **where,
+                  test=coop.play(net, split="test", names=("bay",)))
+    (RESULTS / "policies").mkdir(parents=True, exist_ok=True)
+    run_folder.write_text_atomic(RESULTS / f"{arm}_s{seed}.json", json.dumps(result))
+    run_folder.copy_atomic(out / "policy.pt", RESULTS / "policies" / f"{arm}_s{seed}.pt")
+    print(f"{arm} s{seed}: bay test {100 * np.mean(result['test']['bay']['solved']):.1f} %",
+          flush=True)
+
+
+def success(folder) -> dict:
+    """{arm: {seed: bay test success}} of the JSON files in `folder` (arms of ARMS only)."""
+    out = {}
+    for path in sorted(folder.glob("*_s*.json")):
+        r = run_folder.read_json(path)
+        if r["arm"] in ARMS and "_fresh" not in path.stem:
+            out.setdefault(r["arm"], {})[int(r["seed"])] = float(np.mean(r["test"]["bay"]["solved"]))
+    return out
+
+
+def table():
+    """Each arm's seeds from the second start beside the first's, and max0.5 - none paired."""
+    second, first = success(RESULTS), success(coop.RESULTS / "bay")
+    if not all(arm in second for arm in ARMS):
+        raise ValueError(f"no finished seed of both arms under {RESULTS.relative_to(ROOT)} yet")
+    print("| arm | start | seeds | success per seed | mean |\n|---|---|---|---|---|")
+    for arm in ARMS:
+        for label, got in (("second", second), ("first", first)):
+            seeds = [s for s in SEEDS if s in got.get(arm, {})]
+            print(f"| {arm} | {label} | {len(seeds)} | "
+                  + " ".join(f"{100 * got[arm][s]:.1f}" for s in seeds)
+                  + f" | {100 * np.mean([got[arm][s] for s in seeds]):.1f} % |")
+    seeds = sorted(set(second["none"]) & set(second["max0.5"]))
+    if len(seeds) > 1:
+        p = stats.paired_seeds([second["none"][s] for s in seeds],
+                               [second["max0.5"][s] for s in seeds])
+        low, high, mark = stats.clipped_points(p)
+        print(f"\nsecond start, max0.5 - none over seeds {seeds}: {100 * p['mean_diff']:+.1f} "
+              f"points [{low:+.1f}, {high:+.1f}]{mark}, sign-flip p {p['p']:.3f}")
+        if mark:
+            print(stats.CLIPPED)
+
+
+def main(argv: list):
+    if argv[:1] == ["table"]:
+        no_arguments(argv[1:], "table")
+        return table()
+    if argv[:1] != ["run"]:
+        usage(__doc__, argv, "experiments.second_start", ("run", "table"))
+    names, seeds = split_seeds(argv[1:])
+    distinct(names)
+    if not names or any(n not in ARMS for n in names):
+        raise ValueError(f"unknown or no arms {names}; choose from {list(ARMS)}")
+    for seed in seeds:
+        for arm in names:
+            run(arm, seed)
+
+
+if __name__ == "__main__":
+    cli(main)
