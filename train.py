@@ -21,6 +21,7 @@ import dataclasses
 import json
 import math
 import os
+import signal
 import sys
 import threading
 import time
@@ -851,6 +852,9 @@ def interrupted_line(out) -> str:
 def main(argv=None):
     """The command line. Ctrl-C ends the process itself (os._exit, below) after its one
     line: call train() from code, not main()."""
+    # Ctrl-C's handler even where the shell started us with SIGINT ignored (`nohup ... &`):
+    # an experiment stops its train.py with SIGINT (experiments/runner.py)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     args, overrides = parse_args(argv)
     try:
         if args.resume is not None:

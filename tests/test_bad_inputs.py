@@ -636,19 +636,22 @@ def test_closed_stdout_and_ctrl_c_end_with_one_line(files, tmp_path):
                               text=True)
     out, err = reader.communicate(timeout=120)
     assert len(out.splitlines()) == 1 and "Traceback" not in err and "BrokenPipe" not in err
-    run = tmp_path / "run"
     # 10^6 smoke updates: no machine finishes them before the signal, so the run is in
-    # progress when it comes (checked, not assumed).
-    proc = subprocess.Popen([sys.executable, "train.py", "--preset", "smoke", "--updates",
-                             "1000000", "--out", str(run), "--no-progress"], cwd=ROOT,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    wait_for_state(lambda: (run / "checkpoint.pt").exists(), proc, "its first checkpoint")
-    proc.send_signal(signal.SIGINT)
-    err = proc.communicate(timeout=180)[1]
-    assert proc.returncode == 1, err
-    assert err.strip().splitlines() == [err.strip()]
-    assert f"continue with: python train.py --resume {run}" in err
-    assert not (run / ".lock").exists()
+    # progress when it comes (checked, not assumed). The second run starts with SIGINT
+    # ignored, as `nohup ... &` starts it: train.py takes Ctrl-C's handler back.
+    for ignored, run in ((False, tmp_path / "run"), (True, tmp_path / "run_nohup")):
+        start = (lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)) if ignored else None
+        proc = subprocess.Popen([sys.executable, "train.py", "--preset", "smoke", "--updates",
+                                 "1000000", "--out", str(run), "--no-progress"], cwd=ROOT,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                                preexec_fn=start)
+        wait_for_state(lambda: (run / "checkpoint.pt").exists(), proc, "its first checkpoint")
+        proc.send_signal(signal.SIGINT)
+        err = proc.communicate(timeout=180)[1]
+        assert proc.returncode == 1, (ignored, err)
+        assert err.strip().splitlines() == [err.strip()]
+        assert f"continue with: python train.py --resume {run}" in err
+        assert not (run / ".lock").exists()
 
 
 @pytest.mark.parametrize("how", ["SIGTERM", "SIGKILL"])
