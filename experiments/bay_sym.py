@@ -15,16 +15,13 @@ under policies/.
 """
 from __future__ import annotations
 
-import json
-
 import numpy as np
 
 import env
 import evaluate
 import run_folder
 from experiments import coop, coop_maps, coop_transfer, stats
-from experiments.runner import (ROOT, cli, distinct, no_arguments, provenance, small_map_policy,
-                                split_seeds, train_run, usage)
+from experiments.runner import ROOT, arms_by_seed, cli, no_arguments, usage
 
 NAME = "bay_sym"
 DATA = ROOT / "testsets" / "coop" / NAME
@@ -84,17 +81,8 @@ def play_transfer(net) -> dict:
 
 def run(arm: str, seed: int):
     """One seed of one arm: results/coop/bay_sym/ARM_sSEED.json, its log and its policy."""
-    given, where = flags(arm), provenance()
-    out = train_run(given + ["--seed", str(seed)], ROOT / "runs" / f"coop_{NAME}" / f"{arm}_s{seed}",
-                    RESULTS / "logs" / f"{arm}_s{seed}.csv",
-                    claims=(RESULTS / f"{arm}_s{seed}.json",
-                            RESULTS / "policies" / f"{arm}_s{seed}.pt"))
-    net = small_map_policy(out / "policy.pt")
-    result = dict(arm=arm, seed=seed, flags=given, **where,
-                  test=coop.play(net, split="test", names=("bay",)), transfer=play_transfer(net))
-    (RESULTS / "policies").mkdir(parents=True, exist_ok=True)
-    run_folder.write_text_atomic(RESULTS / f"{arm}_s{seed}.json", json.dumps(result))
-    run_folder.copy_atomic(out / "policy.pt", RESULTS / "policies" / f"{arm}_s{seed}.pt")
+    result = coop.trained_seed(RESULTS, f"coop_{NAME}", arm, seed, flags(arm), lambda net: dict(
+        test=coop.play(net, split="test", names=("bay",)), transfer=play_transfer(net)))
     print(f"{arm} s{seed}: test {100 * np.mean(result['test']['bay']['solved']):.1f} %, " +
           ", ".join(f"{g} {100 * np.mean(r['solved']):.0f} %"
                     for g, r in result["transfer"].items()), flush=True)
@@ -139,13 +127,7 @@ def main(argv: list):
         return write() if argv[0] == "write" else table()
     if argv[:1] != ["run"]:
         usage(__doc__, argv, "experiments.bay_sym", ("write", "run", "table"))
-    names, seeds = split_seeds(argv[1:])
-    distinct(names)
-    if not names or any(n not in ARMS for n in names):
-        raise ValueError(f"unknown or no arms {names}; choose from {list(ARMS)}")
-    for seed in seeds:
-        for arm in names:
-            run(arm, seed)
+    arms_by_seed(argv[1:], ARMS, run)
 
 
 if __name__ == "__main__":

@@ -192,20 +192,28 @@ STUDY_PRIMARY = ("max0.5", "none")
 """every one-map study's primary comparison: max0.5 - none"""
 
 
+def trained_seed(folder, runs: str, arm: str, seed: int, flags: list, plays) -> dict:
+    """Train (arm, seed) with `flags` into runs/RUNS/ARM_sSEED, then keep under `folder`:
+    ARM_sSEED.json (where it ran, its flags, and `plays(net)`'s results), its validation log
+    under logs/ and its policy under policies/. Every one-map study's seed (run_study,
+    experiments.bay_sym, experiments.second_start)."""
+    where = provenance()                                              # the code it starts with
+    out = train_run(flags + ["--seed", str(seed)], ROOT / "runs" / runs / f"{arm}_s{seed}",
+                    folder / "logs" / f"{arm}_s{seed}.csv",
+                    claims=(folder / f"{arm}_s{seed}.json", folder / "policies" / f"{arm}_s{seed}.pt"))
+    net = small_map_policy(out / "policy.pt")
+    result = dict(arm=arm, seed=seed, flags=flags, **where, **plays(net))
+    (folder / "policies").mkdir(parents=True, exist_ok=True)
+    run_folder.write_text_atomic(folder / f"{arm}_s{seed}.json", json.dumps(result))
+    run_folder.copy_atomic(out / "policy.pt", folder / "policies" / f"{arm}_s{seed}.pt")
+    return result
+
+
 def run_study(name: str, arm: str, seed: int):
     """One seed of one arm on map `name` alone: its test split instance by instance, its
     validation log and policy under results/coop/NAME/."""
-    flags, where = RECIPE + ARMS[arm] + alone(name), provenance()   # the code it starts with
-    out = train_run(flags + ["--seed", str(seed)], ROOT / "runs" / f"coop_{name}" / f"{arm}_s{seed}",
-                    RESULTS / name / "logs" / f"{arm}_s{seed}.csv",
-                    claims=(RESULTS / name / f"{arm}_s{seed}.json",
-                            RESULTS / name / "policies" / f"{arm}_s{seed}.pt"))
-    net = small_map_policy(out / "policy.pt")
-    result = dict(arm=arm, seed=seed, flags=flags, **where,
-                  test=play(net, split="test", names=(name,)))
-    (RESULTS / name / "policies").mkdir(parents=True, exist_ok=True)
-    run_folder.write_text_atomic(RESULTS / name / f"{arm}_s{seed}.json", json.dumps(result))
-    run_folder.copy_atomic(out / "policy.pt", RESULTS / name / "policies" / f"{arm}_s{seed}.pt")
+    trained_seed(RESULTS / name, f"coop_{name}", arm, seed, RECIPE + ARMS[arm] + alone(name),
+                 lambda net: dict(test=play(net, split="test", names=(name,))))
 
 
 def run_bay(arm: str, seed: int):

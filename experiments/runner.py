@@ -240,3 +240,14 @@ def split_seeds(argv: list) -> tuple:
         raise ValueError("--seeds needs a value, e.g. 0-9")
     return names, [0] if value is None else seeds_arg(value)
 
+
+def arms_by_seed(argv: list, arms, run) -> None:
+    """'ARM [ARM ...] [--seeds 0-9]' -> run(arm, seed), seed by seed (every arm of a seed
+    before the next), each arm one of `arms` and named once."""
+    names, seeds = split_seeds(argv)
+    distinct(names)
+    if not names or any(n not in arms for n in names):
+        raise ValueError(f"unknown or no arms {names}; choose from {list(arms)}")
+    for seed in seeds:
+        for arm in names:
+            run(arm, seed)

@@ -10,14 +10,11 @@ instance by instance), its validation log under logs/ and its policy under polic
 """
 from __future__ import annotations
 
-import json
-
 import numpy as np
 
 import run_folder
 from experiments import coop, stats
-from experiments.runner import (ROOT, cli, distinct, no_arguments, provenance, small_map_policy,
-                                split_seeds, train_run, usage)
+from experiments.runner import ROOT, arms_by_seed, cli, no_arguments, usage
 
 NAME = "second_start"
 START2 = "results/small_iql/policies/two-gamma95-init-ep64_s1.pt"
@@ -37,17 +34,8 @@ def run(arm: str, seed: int):
     if not (ROOT / START2).is_file():
         raise ValueError(f"{START2} is not there yet: python -m experiments.small_iql run "
                          "two-gamma95-init-ep64 --seeds 1, then copy its policy.pt there")
-    given, where = flags(arm), provenance()
-    out = train_run(given + ["--seed", str(seed)], ROOT / "runs" / f"coop_{NAME}" / f"{arm}_s{seed}",
-                    RESULTS / "logs" / f"{arm}_s{seed}.csv",
-                    claims=(RESULTS / f"{arm}_s{seed}.json",
-                            RESULTS / "policies" / f"{arm}_s{seed}.pt"))
-    net = small_map_policy(out / "policy.pt")
-    result = dict(arm=arm, seed=seed, flags=given, **where,
-                  test=coop.play(net, split="test", names=("bay",)))
-    (RESULTS / "policies").mkdir(parents=True, exist_ok=True)
-    run_folder.write_text_atomic(RESULTS / f"{arm}_s{seed}.json", json.dumps(result))
-    run_folder.copy_atomic(out / "policy.pt", RESULTS / "policies" / f"{arm}_s{seed}.pt")
+    result = coop.trained_seed(RESULTS, f"coop_{NAME}", arm, seed, flags(arm),
+                               lambda net: dict(test=coop.play(net, split="test", names=("bay",))))
     print(f"{arm} s{seed}: bay test {100 * np.mean(result['test']['bay']['solved']):.1f} %",
           flush=True)
 
@@ -91,13 +79,7 @@ def main(argv: list):
         return table()
     if argv[:1] != ["run"]:
         usage(__doc__, argv, "experiments.second_start", ("run", "table"))
-    names, seeds = split_seeds(argv[1:])
-    distinct(names)
-    if not names or any(n not in ARMS for n in names):
-        raise ValueError(f"unknown or no arms {names}; choose from {list(ARMS)}")
-    for seed in seeds:
-        for arm in names:
-            run(arm, seed)
+    arms_by_seed(argv[1:], ARMS, run)
 
 
 if __name__ == "__main__":
