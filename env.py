@@ -650,15 +650,14 @@ def make_testsets(root=TESTSET_DIR, sizes=(40, 80)) -> list[Path]:
     return paths
 
 
-# MovingAI's benchmark files (movingai.com/benchmarks: a .map grid, a .scen list of start/goal
-# pairs); x is the column, y the row, counted from the top left.
+# MovingAI's benchmark files (movingai.com/benchmarks): x the column, y the row from the top left
 MOVINGAI_FREE, MOVINGAI_BLOCKED, MAX_TEXT_BYTES = ".GS", "@OTW", 2 ** 24
 
 
 def _text(path, what: str) -> list:
     """The lines of a small ASCII text file, else one ValueError naming it."""
     path = Path(path)
-    if not path.exists() or not path.is_file():
+    if not path.is_file():
         raise ValueError(f"{what} {path}: {file_kind(path) if path.exists() else 'no such file'}")
     if path.stat().st_size > MAX_TEXT_BYTES:
         raise ValueError(f"{what} {path}: over {MAX_TEXT_BYTES >> 20} MiB, not a benchmark file")
@@ -696,7 +695,8 @@ def read_movingai_scen(path) -> np.ndarray:
     """(k, 6) int: width, height, start x, start y, goal x, goal y of each entry of a .scen
     file (its bucket, map name and optimal length are not needed)."""
     lines = [line.strip() for line in _text(path, "scenario") if line.strip()]
-    entries, lines = [], lines[lines[0].split()[0].lower() == "version":] if lines else []
+    version = bool(lines) and lines[0].split()[0].lower() == "version"     # a first line
+    entries, lines = [], lines[version:]
     for at, line in enumerate(lines):
         fields = line.split("\t") if "\t" in line else line.split()
         if len(fields) != 9 or not all(f.lstrip("-").isdigit() for f in fields[2:8]):
@@ -744,8 +744,10 @@ def write_movingai(map_file, scen_file, obstacles, starts, goals, write_map: boo
     rows = ["".join("@" if c else "." for c in row) for row in grid]
     scen = ["version 1"] + [f"{d // 4}\t{Path(map_file).name}\t{W}\t{H}\t{s[1]}\t{s[0]}\t{g[1]}"
                             f"\t{g[0]}\t{d}" for s, g, d in zip(starts, goals, lengths)]
-    for path, lines in [(scen_file, scen)] + write_map * [(map_file, [
-            f"type octile\nheight {H}\nwidth {W}\nmap", *rows])]:
+    files = {scen_file: scen}
+    if write_map:
+        files[map_file] = [f"type octile\nheight {H}\nwidth {W}\nmap", *rows]
+    for path, lines in files.items():
         _replace(path, lambda f: f.write(("\n".join(lines) + "\n").encode()))
 
 
@@ -861,8 +863,8 @@ def main(argv=None):
     parser = build_parser()
     args = parser.parse_args(argv)
     out, picture = Path(args.out), args.command == "picture"
-    if not args.out.strip() or (out.is_dir() or out.suffix != ".png" if picture else out.exists()
-                                and not out.is_dir()) or any(p.is_file() for p in out.parents):
+    wrong = out.is_dir() or out.suffix != ".png" if picture else out.exists() and not out.is_dir()
+    if not args.out.strip() or wrong or any(p.is_file() for p in out.parents):
         parser.error(f"--out {args.out!r}: not a " + (".png file" if picture else "folder"))
     if picture and args.out == "docs/state.png" and (args.size, args.agents) != (40, 16):
         parser.error("docs/state.png is design.md's picture (40x40, 16 agents): give --out")

@@ -33,12 +33,11 @@ import torch
 from tqdm import tqdm
 
 import env
-import run_folder
 import planners
 from model import LIMITS, PRECISIONS, Network, comm_neighbours, load_policy
-from run_folder import (check_output, one_line, quiet_broken_pipe, read_json, read_log,
-                        replace_atomic,
-                        validation_agents, validation_label, write_text_atomic)
+from run_folder import (OneLineParser, check_output, one_line, quiet_broken_pipe, read_json,
+                        read_log, replace_atomic, validation_agents, validation_label,
+                        write_text_atomic)
 
 ROOT = Path(__file__).resolve().parent
 DEFAULT_CHECKPOINT = ROOT / "checkpoints" / "cpu_max.pt"
@@ -477,8 +476,7 @@ def main(argv=None):
 
 def build_parser() -> argparse.ArgumentParser:
     """evaluate.py's command line (its cross-flag checks are _main's)."""
-    p = run_folder.OneLineParser(description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = OneLineParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--checkpoint", default=str(DEFAULT_CHECKPOINT),
                    help="policy.pt or checkpoint.pt from train.py [%(default)s]")
     p.add_argument("--policy", choices=["network", "greedy", "pibt"], default="network",
@@ -503,7 +501,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-steps", type=at_least(1, "episode_steps"),
                    help="step limit (default 256 on 40x40, 386 on 80x80)")
     p.add_argument("--conflict", choices=env.CONFLICT_RULES, default="paper")
-    p.add_argument("--limit", type=at_least(1, "instances"), help="only the first N instances of each file")
+    p.add_argument("--limit", type=at_least(1, "instances"),
+                   help="only the first N instances of each file")
     p.add_argument("--epsilon", type=number(0, 1), default=0.0,
                    help="a diagnostic, not the test protocol: each agent acts at random with this "
                         "probability (seeded by --seed) [0]")
@@ -519,15 +518,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=threads, default=1,
                    help="torch threads; 1 is fastest on a 2-core machine, busy or idle "
                         "(benchmarks/eval_threads.py) [1]")
-    p.add_argument("--json", help="write the results here; a file already there is kept unless "
-                                  "the results are the same (its seconds aside) or --overwrite")
+    p.add_argument("--json", help="write the results here; a file already there is replaced only "
+                                  "by results that hold all of it (wall times aside) or with "
+                                  "--overwrite")
     p.add_argument("--overwrite", action="store_true",
                    help="let --json replace a file with other results")
     p.add_argument("--gif", help="instead of evaluating: animate instance --index of the first "
                                  "instance file under this policy and each --versus, side by side")
     p.add_argument("--versus", action="append", metavar="POLICY",
                    help="with --gif: another checkpoint, or greedy / pibt; may be repeated")
-    p.add_argument("--index", type=at_least(0, "instances"), default=0, help="with --gif: which instance [0]")
+    p.add_argument("--index", type=at_least(0, "instances"), default=0,
+                   help="with --gif: which instance [0]")
     return p
 
 

@@ -454,7 +454,7 @@ def _declared_network(path, model_config: dict, expect: ModelConfig | None,
     to `expect` where given; else one line naming the file and the field. `complete`: every
     field given (a policy file's model_config; a checkpoint's config holds only the sizes a
     run sets, the rest are the defaults)."""
-    fields = {f.name: f.type for f in dataclasses.fields(ModelConfig)}
+    fields = [f.name for f in dataclasses.fields(ModelConfig)]
     try:
         check_limits(model_config)
         for k, v in model_config.items():
@@ -484,11 +484,11 @@ def _check_shapes(path, weights: dict, declared: ModelConfig) -> None:
     device: no memory), naming the first weight that differs."""
     with torch.device("meta"):
         shapes = {k: tuple(v.shape) for k, v in Network(declared).state_dict().items()}
-    missing, extra = sorted(set(shapes) - set(weights)), sorted(set(weights) - set(shapes))
-    if missing or extra:
-        raise ValueError(f"{path}: its weights do not fit its own model config ("
-                         + (f"missing {missing[0]}" if missing else f"unexpected {extra[0]}")
-                         + f"{f' and {len(missing) + len(extra) - 1} more' if len(missing) + len(extra) > 1 else ''})")
+    odd = ([f"missing {k}" for k in sorted(set(shapes) - set(weights))]
+           + [f"unexpected {k}" for k in sorted(set(weights) - set(shapes))])
+    if odd:
+        more = f" and {len(odd) - 1} more" if len(odd) > 1 else ""
+        raise ValueError(f"{path}: its weights do not fit its own model config ({odd[0]}{more})")
     for k, shape in shapes.items():
         if not weights[k].is_floating_point():
             raise ValueError(f"{path}: its weight {k} is {weights[k].dtype}, not a float tensor")

@@ -200,7 +200,8 @@ def trained_seed(folder, runs: str, arm: str, seed: int, flags: list, plays) -> 
     where = provenance()                                              # the code it starts with
     out = train_run(flags + ["--seed", str(seed)], ROOT / "runs" / runs / f"{arm}_s{seed}",
                     folder / "logs" / f"{arm}_s{seed}.csv",
-                    claims=(folder / f"{arm}_s{seed}.json", folder / "policies" / f"{arm}_s{seed}.pt"))
+                    claims=(folder / f"{arm}_s{seed}.json",
+                            folder / "policies" / f"{arm}_s{seed}.pt"))
     net = small_map_policy(out / "policy.pt")
     result = dict(arm=arm, seed=seed, flags=flags, **where, **plays(net))
     (folder / "policies").mkdir(parents=True, exist_ok=True)
@@ -526,11 +527,12 @@ def interval(values, scale: float = 1.0, unit: str | None = None) -> str:
     share in % whose interval leaves 0-100 is starred (OUT_OF_RANGE says why)."""
     values = scale * np.asarray([v for v in values if np.isfinite(v)], float)
     spec = ".3f" if unit is None else ".1f"
+    suffix = f" {unit}" if unit else ""
     if len(values) < 2:
-        return f"{values.mean():{spec}}{' ' + unit if unit else ''}" if len(values) else "-"
+        return f"{values.mean():{spec}}{suffix}" if len(values) else "-"
     mean, half = values.mean(), stats.t_half_width(values)
     star = "*" if unit == "%" and (mean - half < -1e-9 or mean + half > 100 + 1e-9) else ""
-    return f"{mean:{spec}} ± {half:{spec}}{' ' + unit if unit else ''}{star}"
+    return f"{mean:{spec}} ± {half:{spec}}{suffix}{star}"
 
 
 def verdict(ci_low: float, ci_high: float) -> str:

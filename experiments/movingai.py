@@ -20,12 +20,13 @@ testsets/movingai/random-32-32-20-random-*.scen --agents 4 8 16 32` makes every 
 from __future__ import annotations
 
 import csv
+import io
 
 import numpy as np
 
 import env
 import evaluate
-import run_folder
+import model
 from experiments.runner import ROOT, cli, no_arguments, provenance, write_result, usage
 
 MOVINGAI_DIR = ROOT / "testsets" / "movingai"
@@ -103,7 +104,7 @@ def run():
         map_file, scens = paths(name)
         for player, policy in PLAYERS.items():
             net = policy if policy in ("greedy", "pibt") else \
-                evaluate.load_policy(policy, precision="float32")[0]
+                model.load_policy(policy, precision="float32")[0]
             for n in AGENTS:
                 instances = evaluate.job_instances(map_file, ("movingai", map_file, scens, n), 0)
                 r = evaluate.evaluate_file(map_file, net, instances=instances)
@@ -111,7 +112,7 @@ def run():
                                                                  if k in r}, **where})
                 print(f"{name:16} {player:8} {n:3} agents: success {100 * r['success']:5.1f} %,"
                       f" SoC {r['SoC']:7.1f}, makespan {r['makespan']:6.1f}", flush=True)
-    text = run_folder.io.StringIO()
+    text = io.StringIO()
     w = csv.DictWriter(text, fieldnames=FIELDS)
     w.writeheader()
     w.writerows({k: (f"{v:.4f}" if isinstance(v, float) else v) for k, v in row.items()}
@@ -122,7 +123,8 @@ def run():
 
 def table():
     """results/movingai.csv as markdown: success % / makespan / SoC per player and count."""
-    rows = list(csv.DictReader(open(RESULTS)))
+    with open(RESULTS, newline="") as f:
+        rows = {(r["map"], r["player"], int(r["agents"])): r for r in csv.DictReader(f)}
     print("| map | agents | " + " | ".join(f"{p} (CSR % / makespan / SoC)" for p in PLAYERS)
           + " |")
     print("|---|---|" + "---|" * len(PLAYERS))
@@ -130,13 +132,13 @@ def table():
         for n in AGENTS:
             cells = []
             for p in PLAYERS:
-                r = next(r for r in rows if (r["map"], r["player"], int(r["agents"])) == (name, p, n))
+                r = rows[name, p, n]
                 cells.append(f"{100 * float(r['CSR']):.0f} / {float(r['makespan']):.1f} / "
                              f"{float(r['SoC']):.0f}")
             print(f"| {name} | {n} | " + " | ".join(cells) + " |")
-    first = rows[0]
+    first = next(iter(rows.values()))
     print(f"\n{first['cpu']}, torch {first['torch']}, encoder {first['precision']}, "
-          f"commit {first['commit']}; {rows[0]['instances']} instances a row")
+          f"commit {first['commit']}; {first['instances']} instances a row")
 
 
 def main(argv: list):
