@@ -384,34 +384,67 @@ def dose_arm(alpha: float) -> str:
     return "none" if alpha == 0 else f"max{alpha:g}"
 
 
-def bay_dose(figure=ROOT / "docs" / "bay_dose.png") -> list:
-    """Bay's dose curve (docs/experiments/bay_dose.md): test success per alpha over seeds
-    0-4, each point's mean and 95 % t interval clipped to [0, 100] %, the paired differences
-    its rule reads (alpha - 0, and 0.7 and 0.9 against 0.5). Writes results/coop_bay_dose.csv
-    and the figure; a point short of its five seeds is drawn hollow and not read."""
+def dose_success() -> tuple:
+    """(alphas, {alpha: {seed: bay test success}}, the alphas with all of DOSE_SEEDS): the
+    dose curve's per-seed points, read from results/coop/bay/."""
     alphas = sorted({0.0, cors.PAPER_ALPHA, 0.5, *DOSE})
     done = finished(RESULTS / "bay", [dose_arm(a) for a in alphas])
     success = {a: {s: float(np.mean(done[dose_arm(a)][s]["test"]["bay"]["solved"]))
                    for s in DOSE_SEEDS if s in done.get(dose_arm(a), {})} for a in alphas}
+    return alphas, success, [a for a in alphas if len(success[a]) == len(DOSE_SEEDS)]
+
+
+def dose_point(values) -> tuple:
+    """(mean, low, high) in %: the mean and its 95 % t interval clipped to [0, 100]."""
+    v = [100 * x for x in values]
+    mean = float(np.mean(v)) if v else float("nan")
+    half = stats.t_half_width(v) if len(v) > 1 else float("nan")
+    return mean, max(0.0, mean - half), min(100.0, mean + half)
+
+
+def dose_figure():
+    """Bay's dose curve drawn (a matplotlib Figure, no pyplot: the caller's backend is left
+    alone): per alpha the mean over seeds 0-4 with its clipped interval, every seed a grey
+    dot; a point short of its five seeds is hollow."""
+    from matplotlib.figure import Figure
+    alphas, success, complete = dose_success()
+    fig = Figure(figsize=(6.4, 3.6))
+    ax = fig.subplots()
+    for a in alphas:
+        v = [100 * success[a][s] for s in sorted(success[a])]
+        if not v:
+            continue
+        mean, low, high = dose_point(success[a].values())
+        ax.errorbar([a], [mean], yerr=[[mean - low], [high - mean]], fmt="o", color="C0",
+                    mfc="C0" if a in complete else "white", capsize=4)
+        ax.scatter([a] * len(v), v, s=12, color="0.5", zorder=3)
+    ax.set(xlabel="α (Eq. 5)", ylabel="bay test success, %", ylim=(-5, 105),
+           title="bay: success against α, seeds 0-4 (interval: 95 % t, clipped to 0-100)")
+    return fig
+
+
+def bay_dose(figure=ROOT / "docs" / "bay_dose.png", write: bool = True) -> list:
+    """Bay's dose curve (docs/experiments/bay_dose.md): test success per alpha over seeds
+    0-4, each point's mean and 95 % t interval clipped to [0, 100] %, the paired differences
+    its rule reads (alpha - 0, and 0.7 and 0.9 against 0.5). With `write`, writes
+    results/coop_bay_dose.csv and the figure (`dose_figure`); a point short of its five
+    seeds is drawn hollow and not read."""
+    alphas, success, complete = dose_success()
     rows = [dict(alpha=a, arm=dose_arm(a), seed=s, success=v)
             for a in alphas for s, v in success[a].items()]
     if not rows:
         sys.exit("no dose-curve seed yet: python -m experiments.coop bay max0.05 --seeds 0")
-    run_folder.write_csv_atomic(RESULTS.parent / "coop_bay_dose.csv", rows[0], rows)
-    complete = [a for a in alphas if len(success[a]) == len(DOSE_SEEDS)]
+    if write:
+        run_folder.write_csv_atomic(RESULTS.parent / "coop_bay_dose.csv", rows[0], rows)
     print(f"bay, test success per alpha over seeds {DOSE_SEEDS.start}-{DOSE_SEEDS.stop - 1} "
           "(Eq. 5; alpha 0 is plain rewards)\n")
     print("| alpha | seeds | success per seed | mean ± 95 % t (clipped to 0-100) |")
     print("|---|---|---|---|")
-    points = []
     for a in alphas:
         v = [100 * success[a][s] for s in sorted(success[a])]
-        mean = float(np.mean(v)) if v else float("nan")
-        half = stats.t_half_width(v) if len(v) > 1 else float("nan")
-        points.append((a, mean, max(0.0, mean - half), min(100.0, mean + half), v))
+        mean, low, high = dose_point(success[a].values())
         print(f"| {a:g} | {len(v)} | " + " ".join(f"{x:.1f}" for x in v) + f" | {mean:.1f} "
-              f"[{points[-1][2]:.1f}, {points[-1][3]:.1f}]" + ("" if a in complete
-                                                               else " (not read)") + " |")
+              f"[{low:.1f}, {high:.1f}]" + ("" if a in complete else " (not read)") + " |")
     print("\npaired over seeds 0-4 (95 % t interval, exact sign-flip p); read only where both "
           "arms have their five seeds\n")
     print("| arm | against | difference | 95 % interval | p |")
@@ -424,20 +457,10 @@ def bay_dose(figure=ROOT / "docs" / "bay_dose.png") -> list:
             low, high, mark = stats.clipped_points(p)
             print(f"| {dose_arm(a)} | {dose_arm(b)} | {100 * p['mean_diff']:+.1f} | "
                   f"[{low:+.1f}, {high:+.1f}]{mark} | {p['p']:.3f} |")
-    from matplotlib.figure import Figure       # no pyplot: the caller's backend is left alone
-    fig = Figure(figsize=(6.4, 3.6))
-    ax = fig.subplots()
-    for a, mean, low, high, v in points:
-        if not v:
-            continue
-        full = a in complete
-        ax.errorbar([a], [mean], yerr=[[mean - low], [high - mean]], fmt="o", color="C0",
-                    mfc="C0" if full else "white", capsize=4)
-        ax.scatter([a] * len(v), v, s=12, color="0.5", zorder=3)
-    ax.set(xlabel="α (Eq. 5)", ylabel="bay test success, %", ylim=(-5, 105),
-           title="bay: success against α, seeds 0-4 (interval: 95 % t, clipped to 0-100)")
-    run_folder.replace_atomic(figure, lambda tmp: fig.savefig(tmp, format="png", dpi=100,
-                                                              bbox_inches="tight"))
+    if write:
+        fig = dose_figure()
+        run_folder.replace_atomic(figure, lambda tmp: fig.savefig(tmp, format="png", dpi=100,
+                                                                  bbox_inches="tight"))
     return rows
 
 

@@ -200,3 +200,6 @@ def test_04_prints_the_benchmark_references(outputs):
     assert "α = 0 (none): not solved; agent 0 enters the bay: no" in text
     assert "α = 0.5 (Eq. 5): solved in 9 steps; agent 0 enters the bay: yes, at t = 3" in text
     assert "PIBT (centralised): solved in 9 steps; agent 0 enters the bay: yes, at t = 4" in text
+    # the dose curve (results/coop/bay/max{alpha}_s0-4): on from 0.35 (a lead), 0.9 as good as 0.5
+    assert "| max0.35 | none | +47.5 | [+0.7, +94.3] | 0.125 |" in text
+    assert "| max0.9 | max0.5 | +0.0 | [+0.0, +0.0] | 1.000 |" in text
