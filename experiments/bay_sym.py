@@ -88,6 +88,13 @@ def run(arm: str, seed: int):
                     for g, r in result["transfer"].items()), flush=True)
 
 
+READ_AT = 10
+"""the paired seeds the table is read at (bay_sym.md: seeds 0-9 of both arms)"""
+BAR = 0.8
+"""'in every orientation': max0.5's mean primary endpoint at least this share of its mean on
+bay's test split (bay_sym.md's reading)"""
+
+
 def successes() -> dict:
     """{arm: {seed: {geometry: success}}}, bay's test split as `test`, the primary endpoint
     (mean over PRIMARY) as `primary`."""
@@ -101,24 +108,100 @@ def successes() -> dict:
     return out
 
 
+def stored_bay() -> dict:
+    """{arm: {seed: {geometry: success}}} of bay's own stored policies (trained on one
+    orientation): `test` from results/coop/bay/, each transfer geometry and `primary` from
+    results/coop_transfer.csv."""
+    out = {}
+    for arm in ARMS:
+        for path in sorted((coop.RESULTS / "bay").glob(f"{arm}_s*.json")):
+            if path.stem[len(arm) + 2:].isdigit():
+                out.setdefault(arm, {})[int(path.stem[len(arm) + 2:])] = {
+                    "test": float(np.mean(run_folder.read_json(path)["test"]["bay"]["solved"]))}
+    if coop_transfer.RESULTS.is_file():
+        for r in coop_transfer.read_rows():
+            if r["map"] == "bay" and int(r["seed"]) in out.get(r["arm"], {}):
+                out[r["arm"]][int(r["seed"])][r["geometry"]] = float(r["success"])
+    for by_seed in out.values():
+        for row in by_seed.values():
+            if all(g in row for g in PRIMARY):
+                row["primary"] = float(np.mean([row[g] for g in PRIMARY]))
+    return out
+
+
+def paired_cell(a: dict, b: dict, seeds, geometry: str) -> str:
+    """b - a on `geometry` over `seeds`, in points: the clipped 95 % t interval and the
+    sign-flip p; '-' where fewer than two seeds have it."""
+    seeds = [s for s in seeds if geometry in a.get(s, {}) and geometry in b.get(s, {})]
+    if len(seeds) < 2:
+        return "-"
+    p = stats.paired_seeds([a[s][geometry] for s in seeds], [b[s][geometry] for s in seeds])
+    low, high, mark = stats.clipped_points(p)
+    return f"{100 * p['mean_diff']:+.1f} [{low:+.1f}, {high:+.1f}]{mark} p {p['p']:.3f}"
+
+
+def reading(got: dict, seeds) -> str:
+    """bay_sym.md's reading of the primary comparison, once READ_AT paired seeds are in."""
+    if len(seeds) < READ_AT:
+        return (f"primary comparison: {len(seeds)} of the {READ_AT} paired seeds it is read at "
+                "are in; not read yet")
+    p = stats.paired_seeds([got["none"][s]["primary"] for s in seeds],
+                           [got["max0.5"][s]["primary"] for s in seeds])
+    primary = np.mean([got["max0.5"][s]["primary"] for s in seeds])
+    test = np.mean([got["max0.5"][s]["test"] for s in seeds])
+    if p["ci_low"] > 0:
+        answer = ("Eq. 5's give-way holds in every orientation" if primary >= BAR * test else
+                  "Eq. 5 helps, but not in every orientation alike")
+    elif p["ci_high"] < 0:
+        answer = "Eq. 5 hurts"
+    else:
+        answer = "no difference this design can see"
+    low, high, mark = stats.clipped_points(p)
+    return (f"primary comparison (max0.5 - none on the mean of {', '.join(PRIMARY)}, seeds "
+            f"{seeds[0]}-{seeds[-1]}): {100 * p['mean_diff']:+.1f} points [{low:+.1f}, "
+            f"{high:+.1f}]{mark}, sign-flip p {p['p']:.3f}; max0.5's primary mean "
+            f"{100 * primary:.1f} % against {100 * BAR * test:.1f} % ({BAR:.0%} of its "
+            f"{100 * test:.1f} % on bay's test split): **{answer}**")
+
+
 def table():
-    """Per geometry: each arm's mean success (seeds) and max0.5 - none paired by seed."""
+    """Per geometry: each arm's mean success (seeds) and max0.5 - none paired by seed; the
+    primary endpoint seed by seed; the rule's reading; bay_sym against bay's stored policies
+    (the same seeds and start, one orientation's files)."""
     got = successes()
     if not all(arm in got for arm in ARMS):
         raise ValueError(f"no finished seed of both arms under {RESULTS.relative_to(ROOT)} yet")
     seeds = sorted(set(got["none"]) & set(got["max0.5"]))
-    print(f"bay_sym: greedy success, mean over seeds; max0.5 - none in points, paired over "
-          f"seeds {seeds} (95 % t interval, sign-flip p)\n")
+    raw = {arm: {int(path.stem.rsplit("_s", 1)[1]): run_folder.read_json(path)
+                 for path in sorted(RESULTS.glob(f"{arm}_s*.json"))} for arm in ARMS}
+    print(coop.provenance_line(raw))
+    print(f"\nbay_sym: greedy success, mean over the paired seeds {seeds}; max0.5 - none in "
+          "points (95 % t interval, exact sign-flip p)\n")
     print("| geometry | none | max0.5 | max0.5 − none |\n|---|---|---|---|")
     for geometry in ("primary", "test", *coop_transfer.GEOMETRIES):
-        a = [100 * got["max0.5"][s][geometry] for s in seeds]
-        b = [100 * got["none"][s][geometry] for s in seeds]
-        cell = "(two seeds needed)"
-        if len(seeds) > 1:
-            r = stats.paired_seeds(b, a)
-            cell = (f"{r['mean_diff']:+.1f} [{r['ci_low']:+.1f}, {r['ci_high']:+.1f}] "
-                    f"p {r['p']:.3f}")
-        print(f"| {geometry} | {np.mean(b):.1f} | {np.mean(a):.1f} | {cell} |")
+        print(f"| {geometry} | {np.mean([100 * got['none'][s][geometry] for s in seeds]):.1f} | "
+              f"{np.mean([100 * got['max0.5'][s][geometry] for s in seeds]):.1f} | "
+              f"{paired_cell(got['none'], got['max0.5'], seeds, geometry)} |")
+    print("\nthe primary endpoint (mean over " + ", ".join(PRIMARY) + ") seed by seed, %\n")
+    print("| arm | " + " | ".join(f"s{s}" for s in seeds) + " |\n|---|" + "---|" * len(seeds))
+    for arm in ARMS:
+        print(f"| {arm} | " + " | ".join(f"{100 * got[arm][s]['primary']:.1f}" for s in seeds)
+              + " |")
+    print("\n" + reading(got, seeds))
+    bay = stored_bay()
+    print("\nsecondary: bay_sym - bay's stored policy of the same arm and seed (same start, "
+          "eight orientations' files against one), points\n")
+    print("| geometry | " + " | ".join(f"{arm}: bay | {arm}: bay_sym − bay" for arm in ARMS)
+          + " |\n|---|" + "---|---|" * len(ARMS))
+    for geometry in ("primary", "test", *coop_transfer.GEOMETRIES):
+        cells = []
+        for arm in ARMS:
+            have = [s for s in got[arm] if geometry in bay.get(arm, {}).get(s, {})]
+            cells += [f"{np.mean([100 * bay[arm][s][geometry] for s in have]):.1f}"
+                      if have else "-", paired_cell(bay.get(arm, {}), got[arm], have, geometry)]
+        print(f"| {geometry} | " + " | ".join(cells) + " |")
+    print(f"\n{stats.CLIPPED}")
+    return got
 
 
 def main(argv: list):

@@ -50,27 +50,50 @@ def success(folder) -> dict:
     return out
 
 
+def reading(second: dict) -> str:
+    """second_start.md's reading of max0.5 - none from the second start, once all of SEEDS
+    are in for both arms."""
+    seeds = [s for s in SEEDS if s in second.get("none", {}) and s in second.get("max0.5", {})]
+    if len(seeds) < len(SEEDS):
+        return (f"primary comparison: {len(seeds)} of the {len(SEEDS)} paired seeds it is read "
+                "at are in; not read yet")
+    p = stats.paired_seeds([second["none"][s] for s in seeds],
+                           [second["max0.5"][s] for s in seeds])
+    answer = ("carries to a second start" if p["ci_low"] > 0 else "reversed"
+              if p["ci_high"] < 0 else "not seen from this start")
+    low, high, mark = stats.clipped_points(p)
+    return (f"primary comparison (second start, max0.5 - none, seeds {seeds[0]}-{seeds[-1]}): "
+            f"{100 * p['mean_diff']:+.1f} points [{low:+.1f}, {high:+.1f}]{mark}, sign-flip p "
+            f"{p['p']:.3f}: **{answer}**")
+
+
 def table():
-    """Each arm's seeds from the second start beside the first's, and max0.5 - none paired."""
+    """Where the seeds ran; each arm's seeds from the second start beside the first's, with
+    second - first paired by seed (the secondary read); max0.5 - none from the second start
+    and the rule's reading of it."""
     second, first = success(RESULTS), success(coop.RESULTS / "bay")
     if not all(arm in second for arm in ARMS):
         raise ValueError(f"no finished seed of both arms under {RESULTS.relative_to(ROOT)} yet")
-    print("| arm | start | seeds | success per seed | mean |\n|---|---|---|---|---|")
+    print(coop.provenance_line({arm: {int(path.stem.rsplit("_s", 1)[1]): run_folder.read_json(path)
+                                      for path in sorted(RESULTS.glob(f"{arm}_s*.json"))}
+                                for arm in ARMS}) + "\n")
+    print("| arm | start | seeds | success per seed | mean | second − first, paired |\n"
+          "|---|---|---|---|---|---|")
     for arm in ARMS:
+        both = [s for s in SEEDS if s in second[arm] and s in first.get(arm, {})]
+        diff = "-"
+        if len(both) > 1:
+            p = stats.paired_seeds([first[arm][s] for s in both], [second[arm][s] for s in both])
+            low, high, mark = stats.clipped_points(p)
+            diff = f"{100 * p['mean_diff']:+.1f} [{low:+.1f}, {high:+.1f}]{mark} p {p['p']:.3f}"
         for label, got in (("second", second), ("first", first)):
             seeds = [s for s in SEEDS if s in got.get(arm, {})]
             print(f"| {arm} | {label} | {len(seeds)} | "
                   + " ".join(f"{100 * got[arm][s]:.1f}" for s in seeds)
-                  + f" | {100 * np.mean([got[arm][s] for s in seeds]):.1f} % |")
-    seeds = sorted(set(second["none"]) & set(second["max0.5"]))
-    if len(seeds) > 1:
-        p = stats.paired_seeds([second["none"][s] for s in seeds],
-                               [second["max0.5"][s] for s in seeds])
-        low, high, mark = stats.clipped_points(p)
-        print(f"\nsecond start, max0.5 - none over seeds {seeds}: {100 * p['mean_diff']:+.1f} "
-              f"points [{low:+.1f}, {high:+.1f}]{mark}, sign-flip p {p['p']:.3f}")
-        if mark:
-            print(stats.CLIPPED)
+                  + f" | {100 * np.mean([got[arm][s] for s in seeds]):.1f} % | "
+                  + (diff if label == "second" else "") + " |")
+    print("\n" + reading(second))
+    print(stats.CLIPPED)
 
 
 def main(argv: list):

@@ -747,3 +747,84 @@ def test_second_start_is_the_bay_recipe_from_another_start():
             second_start.main(["run", "none", "--seeds", "0"])
     with pytest.raises(ValueError, match="unknown or no arms"):
         second_start.main(["run", "near0.5"])
+
+
+def fake_seed(folder, arm, seed, test_share, transfer=None):
+    """A per-seed JSON like a finished one: 10 test instances, `test_share` of them solved;
+    `transfer` {geometry: share}; recorded as an AVX2 float32 run."""
+    import json
+    folder.mkdir(parents=True, exist_ok=True)
+    solved = lambda share: [1] * round(10 * share) + [0] * (10 - round(10 * share))  # noqa: E731
+    result = dict(arm=arm, seed=seed, cpu="AVX2", native_bf16=False, torch="2.13.0+cpu",
+                  precision="float32", commit="0" * 40, test={"bay": dict(solved=solved(test_share))})
+    if transfer is not None:
+        result["transfer"] = {g: dict(solved=solved(v), steps=[9] * 10) for g, v in transfer.items()}
+    (folder / f"{arm}_s{seed}.json").write_text(json.dumps(result))
+
+
+def test_bay_sym_table_reads_by_its_rule_only_at_ten_seeds(tmp_path, monkeypatch, capsys):
+    """bay_sym.table on synthetic seeds: not read before ten paired seeds; at ten, the
+    interval above 0 with the primary endpoint under 80 % of bay's test success reads 'not in
+    every orientation alike', above the bar 'every orientation'; intervals clipped and starred;
+    bay's stored policies of the same seeds compared on each geometry."""
+    from experiments import bay_sym, coop_transfer
+    monkeypatch.setattr(coop, "RESULTS", tmp_path / "coop")
+    monkeypatch.setattr(bay_sym, "RESULTS", tmp_path / "coop" / "bay_sym")
+    monkeypatch.setattr(coop_transfer, "RESULTS", tmp_path / "coop_transfer.csv")
+    geometries = coop_transfer.GEOMETRIES
+    rows = []
+    for seed in range(10):
+        fake_seed(tmp_path / "coop" / "bay", "max0.5", seed, 1.0)
+        fake_seed(tmp_path / "coop" / "bay", "none", seed, 0.0)
+        rows += [dict(map="bay", geometry=g, arm=arm, seed=seed, instances=10, success=0.0,
+                      steps=64.0) for g in geometries for arm in bay_sym.ARMS]
+    with open(tmp_path / "coop_transfer.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, rows[0].keys())
+        w.writeheader()
+        w.writerows(rows)
+    for seed in range(9):
+        fake_seed(bay_sym.RESULTS, "none", seed, 0.0, {g: 0.0 for g in geometries})
+        fake_seed(bay_sym.RESULTS, "max0.5", seed, 1.0, {g: 0.7 for g in geometries})
+    bay_sym.table()
+    out = capsys.readouterr().out
+    assert "9 of the 10 paired seeds it is read at are in; not read yet" in out
+    assert "none: AVX2 float32 (9)" in out
+    fake_seed(bay_sym.RESULTS, "none", 9, 0.0, {g: 0.0 for g in geometries})
+    fake_seed(bay_sym.RESULTS, "max0.5", 9, 1.0, {g: 0.7 for g in geometries})
+    bay_sym.table()
+    out = capsys.readouterr().out
+    assert "| primary | 0.0 | 70.0 | +70.0 [+70.0, +70.0] p 0.002 |" in out
+    assert "**Eq. 5 helps, but not in every orientation alike**" in out      # 70 < 80 % of 100
+    assert "| mirror | 0.0 | +0.0 [+0.0, +0.0] p 1.000 | 0.0 | +70.0 [+70.0, +70.0] p 0.002 |" in out
+    for seed in range(10):                              # nine seeds solve every orientation
+        fake_seed(bay_sym.RESULTS, "max0.5", seed, 1.0, {g: float(seed > 0) for g in geometries})
+    bay_sym.table()
+    out = capsys.readouterr().out
+    assert "| primary | 0.0 | 90.0 | +90.0 [+67.4, +100.0]* p 0.004 |" in out   # clipped, starred
+    assert "**Eq. 5's give-way holds in every orientation**" in out           # 90 >= 80 % of 100
+    assert "* the t interval clipped to ±100 points" in out
+
+
+def test_second_start_table_reads_by_its_rule_at_five_seeds(tmp_path, monkeypatch, capsys):
+    """second_start.table on synthetic seeds: each arm beside the first start's seeds with
+    their paired difference; the primary pair read only with all five seeds in."""
+    from experiments import second_start
+    monkeypatch.setattr(coop, "RESULTS", tmp_path / "coop")
+    monkeypatch.setattr(second_start, "RESULTS", tmp_path / "coop" / "second_start")
+    for seed in range(5):
+        fake_seed(tmp_path / "coop" / "bay", "none", seed, 0.0)
+        fake_seed(tmp_path / "coop" / "bay", "max0.5", seed, 1.0)
+    for seed in range(4):
+        fake_seed(second_start.RESULTS, "none", seed, 0.1 * seed)
+        fake_seed(second_start.RESULTS, "max0.5", seed, 1.0)
+    second_start.table()
+    out = capsys.readouterr().out
+    assert "4 of the 5 paired seeds it is read at are in; not read yet" in out
+    assert "| none | second | 4 | 0.0 10.0 20.0 30.0 | 15.0 % | +15.0 [" in out
+    assert "| none | first | 5 | 0.0 0.0 0.0 0.0 0.0 | 0.0 % |  |" in out
+    fake_seed(second_start.RESULTS, "none", 4, 0.4)
+    fake_seed(second_start.RESULTS, "max0.5", 4, 1.0)
+    second_start.table()
+    out = capsys.readouterr().out
+    assert ("second start, max0.5 - none, seeds 0-4): +80.0 points [+60.4, +99.6], "
+            "sign-flip p 0.062: **carries to a second start**") in out
