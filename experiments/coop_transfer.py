@@ -207,6 +207,10 @@ def table() -> dict:
             continue
         print(f"\n{name}: greedy success per geometry, mean over seeds (seeds); paired "
               "differences in points, 95 % t interval, sign-flip p\n")
+        print(coop.provenance_line({a: {int(r["seed"]): r for r in rows if r["map"] == name
+                                        and r["arm"] == a and r["geometry"] == "trained"}
+                                    for a in arms}).replace("the seeds ran", "the seeds played")
+              + "\n")
         print("| geometry | " + " | ".join(f"`{a}`" for a in arms) + " | "
               + " | ".join(f"`{a}` − `{b}`" for a, b in pairs(arms)) + " |")
         print("|---|" + "---|" * (len(arms) + len(pairs(arms))))
