@@ -384,14 +384,19 @@ def dose_arm(alpha: float) -> str:
     return "none" if alpha == 0 else f"max{alpha:g}"
 
 
-def dose_success() -> tuple:
-    """(alphas, {alpha: {seed: bay test success}}, the alphas with all of DOSE_SEEDS): the
-    dose curve's per-seed points, read from results/coop/bay/."""
+STORED_SEEDS = range(10)
+"""the seeds the bay study's own arms (alpha 0, 0.1675, 0.5) have; bay_dose.md shows their
+ten-seed point beside the five-seed one"""
+
+
+def dose_success(seeds=DOSE_SEEDS) -> tuple:
+    """(alphas, {alpha: {seed: bay test success}}, the alphas with all of `seeds`): the dose
+    curve's per-seed points, read from results/coop/bay/."""
     alphas = sorted({0.0, cors.PAPER_ALPHA, 0.5, *DOSE})
     done = finished(RESULTS / "bay", [dose_arm(a) for a in alphas])
     success = {a: {s: float(np.mean(done[dose_arm(a)][s]["test"]["bay"]["solved"]))
-                   for s in DOSE_SEEDS if s in done.get(dose_arm(a), {})} for a in alphas}
-    return alphas, success, [a for a in alphas if len(success[a]) == len(DOSE_SEEDS)]
+                   for s in seeds if s in done.get(dose_arm(a), {})} for a in alphas}
+    return alphas, success, [a for a in alphas if len(success[a]) == len(seeds)]
 
 
 def dose_point(values) -> tuple:
@@ -405,11 +410,18 @@ def dose_point(values) -> tuple:
 def dose_figure():
     """Bay's dose curve drawn (a matplotlib Figure, no pyplot: the caller's backend is left
     alone): per alpha the mean over seeds 0-4 with its clipped interval, every seed a grey
-    dot; a point short of its five seeds is hollow."""
+    dot; a point short of its five seeds is hollow; beside the bay study's own arms, their
+    ten-seed point (a square)."""
     from matplotlib.figure import Figure
     alphas, success, complete = dose_success()
+    _, success10, complete10 = dose_success(STORED_SEEDS)
     fig = Figure(figsize=(6.4, 3.6))
     ax = fig.subplots()
+    for k, a in enumerate(complete10):
+        mean, low, high = dose_point(success10[a].values())
+        ax.errorbar([a + 0.02], [mean], yerr=[[mean - low], [high - mean]], fmt="s",
+                    color="C1", capsize=3, label="seeds 0-9 (the bay study's arms)" if k == 0
+                    else None)
     for a in alphas:
         v = [100 * success[a][s] for s in sorted(success[a])]
         if not v:
@@ -420,6 +432,8 @@ def dose_figure():
         ax.scatter([a] * len(v), v, s=12, color="0.5", zorder=3)
     ax.set(xlabel="α (Eq. 5)", ylabel="bay test success, %", ylim=(-5, 105),
            title="bay: success against α, seeds 0-4 (interval: 95 % t, clipped to 0-100)")
+    if complete10:
+        ax.legend(loc="lower right", fontsize=8)
     return fig
 
 
@@ -430,6 +444,7 @@ def bay_dose(figure=ROOT / "docs" / "bay_dose.png", write: bool = True) -> list:
     results/coop_bay_dose.csv and the figure (`dose_figure`); a point short of its five
     seeds is drawn hollow and not read."""
     alphas, success, complete = dose_success()
+    _, success10, complete10 = dose_success(STORED_SEEDS)
     rows = [dict(alpha=a, arm=dose_arm(a), seed=s, success=v)
             for a in alphas for s, v in success[a].items()]
     if not rows:
@@ -438,13 +453,17 @@ def bay_dose(figure=ROOT / "docs" / "bay_dose.png", write: bool = True) -> list:
         run_folder.write_csv_atomic(RESULTS.parent / "coop_bay_dose.csv", rows[0], rows)
     print(f"bay, test success per alpha over seeds {DOSE_SEEDS.start}-{DOSE_SEEDS.stop - 1} "
           "(Eq. 5; alpha 0 is plain rewards)\n")
-    print("| alpha | seeds | success per seed | mean ± 95 % t (clipped to 0-100) |")
-    print("|---|---|---|---|")
+    print("| alpha | seeds | success per seed | mean ± 95 % t (clipped to 0-100) | seeds "
+          f"{STORED_SEEDS.start}-{STORED_SEEDS.stop - 1}, the bay study's arms |")
+    print("|---|---|---|---|---|")
     for a in alphas:
         v = [100 * success[a][s] for s in sorted(success[a])]
         mean, low, high = dose_point(success[a].values())
+        ten = ("{:.1f} [{:.1f}, {:.1f}]".format(*dose_point(success10[a].values()))
+               if a in complete10 else "")
         print(f"| {a:g} | {len(v)} | " + " ".join(f"{x:.1f}" for x in v) + f" | {mean:.1f} "
-              f"[{low:.1f}, {high:.1f}]" + ("" if a in complete else " (not read)") + " |")
+              f"[{low:.1f}, {high:.1f}]" + ("" if a in complete else " (not read)") +
+              f" | {ten} |")
     print("\npaired over seeds 0-4 (95 % t interval, exact sign-flip p); read only where both "
           "arms have their five seeds\n")
     print("| arm | against | difference | 95 % interval | p |")

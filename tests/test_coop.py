@@ -632,7 +632,7 @@ def test_the_dose_curve_reads_only_complete_points(tmp_path, monkeypatch, capsys
     import json
     monkeypatch.setattr(coop, "RESULTS", tmp_path / "coop")
     (tmp_path / "coop" / "bay").mkdir(parents=True)
-    shares = {"none": [0, 0, 0, 0, 1], "max0.5": [1, 1, 1, 1, 0.5], "max0.9": [0, 1, 1, 1, 1],
+    shares = {"none": [0, 0, 0, 0, 1] + [0] * 5, "max0.5": [1, 1, 1, 1, 0.5], "max0.9": [0, 1, 1, 1, 1],
               "max0.05": [0, 0]}                                  # two seeds in: not read
     for arm, values in shares.items():
         for seed, share in enumerate(values):
@@ -641,8 +641,9 @@ def test_the_dose_curve_reads_only_complete_points(tmp_path, monkeypatch, capsys
                 dict(arm=arm, seed=seed, test={"bay": dict(solved=solved)})))
     rows = coop.bay_dose(figure=tmp_path / "dose.png")
     out = capsys.readouterr().out
-    assert len(rows) == 17 and (tmp_path / "dose.png").is_file()
-    assert "| 0 | 5 | 0.0 0.0 0.0 0.0 100.0 | 20.0 [0.0, 75.5] |" in out    # clipped below 0
+    assert len(rows) == 17 and (tmp_path / "dose.png").is_file()        # seeds 0-4 only
+    assert "| 0 | 5 | 0.0 0.0 0.0 0.0 100.0 | 20.0 [0.0, 75.5] | 10.0 [0.0, 32.6] |" in out  # clipped
+    assert "| 0.5 | 5 | 100.0 100.0 100.0 100.0 50.0 | 90.0 [62.2, 100.0] |  |" in out  # 5 of 10
     assert "| 0.05 | 2 | 0.0 0.0 | 0.0 [0.0, 0.0] (not read) |" in out
     assert "| max0.5 | none | +70.0 |" in out and "| max0.9 | max0.5 | -10.0 |" in out
     assert "| max0.05 | none |" not in out
