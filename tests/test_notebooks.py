@@ -203,3 +203,6 @@ def test_04_prints_the_benchmark_references(outputs):
     # the dose curve (results/coop/bay/max{alpha}_s0-4): on from 0.35 (a lead), 0.9 as good as 0.5
     assert "| max0.35 | none | +47.5 | [+0.7, +94.3] | 0.125 |" in text
     assert "| max0.9 | max0.5 | +0.0 | [+0.0, +0.0] | 1.000 |" in text
+    # the second start (results/coop/second_start/): Eq. 5 learns bay again, plain rewards too
+    assert ("second start, max0.5 - none, seeds 0-4): +53.5 points [-9.3, +100.0]*, sign-flip "
+            "p 0.250: **not seen from this start**") in text
