@@ -135,9 +135,8 @@ def paired_cell(a: dict, b: dict, seeds, geometry: str) -> str:
     seeds = [s for s in seeds if geometry in a.get(s, {}) and geometry in b.get(s, {})]
     if len(seeds) < 2:
         return "-"
-    p = stats.paired_seeds([a[s][geometry] for s in seeds], [b[s][geometry] for s in seeds])
-    low, high, mark = stats.clipped_points(p)
-    return f"{100 * p['mean_diff']:+.1f} [{low:+.1f}, {high:+.1f}]{mark} p {p['p']:.3f}"
+    return stats.points_cell(stats.paired_seeds([a[s][geometry] for s in seeds],
+                                                [b[s][geometry] for s in seeds]))
 
 
 def reading(got: dict, seeds) -> str:

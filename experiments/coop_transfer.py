@@ -225,10 +225,8 @@ def table() -> dict:
                 p = stats.paired_seeds([got[name, geometry, b][s] for s in common],
                                        [got[name, geometry, a][s] for s in common])
                 out[name, geometry, a, b] = p
-                low, high, mark = stats.clipped_points(p)
-                clipped |= bool(mark)
-                cells.append(f"{100 * p['mean_diff']:+.1f} [{low:+.1f}, {high:+.1f}]{mark} "
-                             f"p {p['p']:.3f} ({p['seeds']})")
+                clipped |= bool(stats.clipped_points(p)[2])
+                cells.append(f"{stats.points_cell(p)} ({p['seeds']})")
             print(f"| {geometry} | " + " | ".join(cells) + " |")
     if clipped:
         print(f"\n{stats.CLIPPED}")

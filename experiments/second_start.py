@@ -83,9 +83,8 @@ def table():
         both = [s for s in SEEDS if s in second[arm] and s in first.get(arm, {})]
         diff = "-"
         if len(both) > 1:
-            p = stats.paired_seeds([first[arm][s] for s in both], [second[arm][s] for s in both])
-            low, high, mark = stats.clipped_points(p)
-            diff = f"{100 * p['mean_diff']:+.1f} [{low:+.1f}, {high:+.1f}]{mark} p {p['p']:.3f}"
+            diff = stats.points_cell(stats.paired_seeds([first[arm][s] for s in both],
+                                                        [second[arm][s] for s in both]))
         for label, got in (("second", second), ("first", first)):
             seeds = [s for s in SEEDS if s in got.get(arm, {})]
             print(f"| {arm} | {label} | {len(seeds)} | "

@@ -98,5 +98,12 @@ def clipped_points(p: dict) -> tuple:
     return (*clipped, "*" if clipped != (low, high) else "")
 
 
+def points_cell(p: dict) -> str:
+    """paired_seeds' result as one table cell, in points: the difference, its clipped t
+    interval (starred where clipped) and the sign-flip p."""
+    low, high, mark = clipped_points(p)
+    return f"{100 * p['mean_diff']:+.1f} [{low:+.1f}, {high:+.1f}]{mark} p {p['p']:.3f}"
+
+
 CLIPPED = "* the t interval clipped to ±100 points, the range of a difference of two success rates"
 
