@@ -206,3 +206,6 @@ def test_04_prints_the_benchmark_references(outputs):
     # the second start (results/coop/second_start/): Eq. 5 learns bay again, plain rewards too
     assert ("second start, max0.5 - none, seeds 0-4): +53.5 points [-9.3, +100.0]*, sign-flip "
             "p 0.250: **not seen from this start**") in text
+    # bay_sym (results/coop/bay_sym/): Eq. 5 ahead on the turned corridors, bay's own fell
+    assert "| primary | 9.5 | 50.5 | +41.0 [+20.4, +61.6] p 0.004 |" in text
+    assert "| test | 16.4 | -10.1 [-32.0, +11.9] p 0.500 | 93.5 | -70.5 [-99.7, -41.2] p 0.004 |" in text
