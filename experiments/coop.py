@@ -451,6 +451,9 @@ def bay_dose(figure=ROOT / "docs" / "bay_dose.png", write: bool = True) -> list:
         sys.exit("no dose-curve seed yet: python -m experiments.coop bay max0.05 --seeds 0")
     if write:
         run_folder.write_csv_atomic(RESULTS.parent / "coop_bay_dose.csv", rows[0], rows)
+    done = finished(RESULTS / "bay", [dose_arm(a) for a in alphas])
+    print(provenance_line({arm: {s: r for s, r in by_seed.items() if s in DOSE_SEEDS}
+                           for arm, by_seed in done.items()}) + "\n")
     print(f"bay, test success per alpha over seeds {DOSE_SEEDS.start}-{DOSE_SEEDS.stop - 1} "
           "(Eq. 5; alpha 0 is plain rewards)\n")
     print("| alpha | seeds | success per seed | mean ± 95 % t (clipped to 0-100) | seeds "
