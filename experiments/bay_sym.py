@@ -19,7 +19,6 @@ import numpy as np
 
 import env
 import evaluate
-import run_folder
 from experiments import coop, coop_maps, coop_transfer, stats
 from experiments.runner import ROOT, arms_by_seed, cli, no_arguments, usage
 
@@ -95,16 +94,16 @@ BAR = 0.8
 bay's test split (bay_sym.md's reading)"""
 
 
-def successes() -> dict:
-    """{arm: {seed: {geometry: success}}}, bay's test split as `test`, the primary endpoint
-    (mean over PRIMARY) as `primary`."""
+def successes(done: dict) -> dict:
+    """{arm: {seed: {geometry: success}}} of `coop.finished`'s results: bay's test split as
+    `test`, the primary endpoint (mean over PRIMARY) as `primary`."""
     out = {}
-    for path in sorted(RESULTS.glob("*_s*.json")):
-        r = run_folder.read_json(path)
-        row = {"test": float(np.mean(r["test"]["bay"]["solved"]))}
-        row.update({g: float(np.mean(v["solved"])) for g, v in r["transfer"].items()})
-        row["primary"] = float(np.mean([row[g] for g in PRIMARY]))
-        out.setdefault(r["arm"], {})[int(r["seed"])] = row
+    for arm, by_seed in done.items():
+        for seed, r in by_seed.items():
+            row = {"test": float(np.mean(r["test"]["bay"]["solved"]))}
+            row.update({g: float(np.mean(v["solved"])) for g, v in r["transfer"].items()})
+            row["primary"] = float(np.mean([row[g] for g in PRIMARY]))
+            out.setdefault(arm, {})[seed] = row
     return out
 
 
@@ -112,12 +111,9 @@ def stored_bay() -> dict:
     """{arm: {seed: {geometry: success}}} of bay's own stored policies (trained on one
     orientation): `test` from results/coop/bay/, each transfer geometry and `primary` from
     results/coop_transfer.csv."""
-    out = {}
-    for arm in ARMS:
-        for path in sorted((coop.RESULTS / "bay").glob(f"{arm}_s*.json")):
-            if path.stem[len(arm) + 2:].isdigit():
-                out.setdefault(arm, {})[int(path.stem[len(arm) + 2:])] = {
-                    "test": float(np.mean(run_folder.read_json(path)["test"]["bay"]["solved"]))}
+    out = {arm: {seed: {"test": float(np.mean(r["test"]["bay"]["solved"]))}
+                 for seed, r in by_seed.items()}
+           for arm, by_seed in coop.finished(coop.RESULTS / "bay", ARMS).items()}
     if coop_transfer.RESULTS.is_file():
         for r in coop_transfer.read_rows():
             if r["map"] == "bay" and int(r["seed"]) in out.get(r["arm"], {}):
@@ -167,13 +163,12 @@ def table():
     """Per geometry: each arm's mean success (seeds) and max0.5 - none paired by seed; the
     primary endpoint seed by seed; the rule's reading; bay_sym against bay's stored policies
     (the same seeds and start, one orientation's files)."""
-    got = successes()
+    done = coop.finished(RESULTS, ARMS)
+    got = successes(done)
     if not all(arm in got for arm in ARMS):
         raise ValueError(f"no finished seed of both arms under {RESULTS.relative_to(ROOT)} yet")
     seeds = sorted(set(got["none"]) & set(got["max0.5"]))
-    raw = {arm: {int(path.stem.rsplit("_s", 1)[1]): run_folder.read_json(path)
-                 for path in sorted(RESULTS.glob(f"{arm}_s*.json"))} for arm in ARMS}
-    print(coop.provenance_line(raw))
+    print(coop.provenance_line(done))
     print(f"\nbay_sym: greedy success, mean over the paired seeds {seeds}; max0.5 - none in "
           "points (95 % t interval, exact sign-flip p)\n")
     print("| geometry | none | max0.5 | max0.5 − none |\n|---|---|---|---|")

@@ -389,11 +389,19 @@ STORED_SEEDS = range(10)
 ten-seed point beside the five-seed one"""
 
 
-def dose_success(seeds=DOSE_SEEDS) -> tuple:
+DOSE_ALPHAS = sorted({0.0, cors.PAPER_ALPHA, 0.5, *DOSE})
+"""every point of the dose curve: the dose arms beside the bay study's own"""
+
+
+def dose_results() -> dict:
+    """{arm: {seed: result}} of every dose-curve arm under results/coop/bay/."""
+    return finished(RESULTS / "bay", [dose_arm(a) for a in DOSE_ALPHAS])
+
+
+def dose_success(done: dict, seeds=DOSE_SEEDS) -> tuple:
     """(alphas, {alpha: {seed: bay test success}}, the alphas with all of `seeds`): the dose
-    curve's per-seed points, read from results/coop/bay/."""
-    alphas = sorted({0.0, cors.PAPER_ALPHA, 0.5, *DOSE})
-    done = finished(RESULTS / "bay", [dose_arm(a) for a in alphas])
+    curve's per-seed points of `dose_results()`."""
+    alphas = DOSE_ALPHAS
     success = {a: {s: float(np.mean(done[dose_arm(a)][s]["test"]["bay"]["solved"]))
                    for s in seeds if s in done.get(dose_arm(a), {})} for a in alphas}
     return alphas, success, [a for a in alphas if len(success[a]) == len(seeds)]
@@ -407,14 +415,15 @@ def dose_point(values) -> tuple:
     return mean, max(0.0, mean - half), min(100.0, mean + half)
 
 
-def dose_figure():
+def dose_figure(done: dict | None = None):
     """Bay's dose curve drawn (a matplotlib Figure, no pyplot: the caller's backend is left
     alone): per alpha the mean over seeds 0-4 with its clipped interval, every seed a grey
     dot; a point short of its five seeds is hollow; beside the bay study's own arms, their
-    ten-seed point (a square)."""
+    ten-seed point (a square). `done`: dose_results(), read here if not given."""
     from matplotlib.figure import Figure
-    alphas, success, complete = dose_success()
-    _, success10, complete10 = dose_success(STORED_SEEDS)
+    done = dose_results() if done is None else done
+    alphas, success, complete = dose_success(done)
+    _, success10, complete10 = dose_success(done, STORED_SEEDS)
     fig = Figure(figsize=(6.4, 3.6))
     ax = fig.subplots()
     for k, a in enumerate(complete10):
@@ -443,15 +452,15 @@ def bay_dose(figure=ROOT / "docs" / "bay_dose.png", write: bool = True) -> list:
     its rule reads (alpha - 0, and 0.7 and 0.9 against 0.5). With `write`, writes
     results/coop_bay_dose.csv and the figure (`dose_figure`); a point short of its five
     seeds is drawn hollow and not read."""
-    alphas, success, complete = dose_success()
-    _, success10, complete10 = dose_success(STORED_SEEDS)
+    done = dose_results()
+    alphas, success, complete = dose_success(done)
+    _, success10, complete10 = dose_success(done, STORED_SEEDS)
     rows = [dict(alpha=a, arm=dose_arm(a), seed=s, success=v)
             for a in alphas for s, v in success[a].items()]
     if not rows:
         sys.exit("no dose-curve seed yet: python -m experiments.coop bay max0.05 --seeds 0")
     if write:
         run_folder.write_csv_atomic(RESULTS.parent / "coop_bay_dose.csv", rows[0], rows)
-    done = finished(RESULTS / "bay", [dose_arm(a) for a in alphas])
     print(provenance_line({arm: {s: r for s, r in by_seed.items() if s in DOSE_SEEDS}
                            for arm, by_seed in done.items()}) + "\n")
     print(f"bay, test success per alpha over seeds {DOSE_SEEDS.start}-{DOSE_SEEDS.stop - 1} "
@@ -480,7 +489,7 @@ def bay_dose(figure=ROOT / "docs" / "bay_dose.png", write: bool = True) -> list:
             print(f"| {dose_arm(a)} | {dose_arm(b)} | {100 * p['mean_diff']:+.1f} | "
                   f"[{low:+.1f}, {high:+.1f}]{mark} | {p['p']:.3f} |")
     if write:
-        fig = dose_figure()
+        fig = dose_figure(done)
         run_folder.replace_atomic(figure, lambda tmp: fig.savefig(tmp, format="png", dpi=100,
                                                                   bbox_inches="tight"))
     return rows

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import numpy as np
 
-import run_folder
 from experiments import coop, stats
 from experiments.runner import ROOT, arms_by_seed, cli, no_arguments, usage
 
@@ -40,14 +39,10 @@ def run(arm: str, seed: int):
           flush=True)
 
 
-def success(folder) -> dict:
-    """{arm: {seed: bay test success}} of the JSON files in `folder` (arms of ARMS only)."""
-    out = {}
-    for path in sorted(folder.glob("*_s*.json")):
-        r = run_folder.read_json(path)
-        if r["arm"] in ARMS and "_fresh" not in path.stem:
-            out.setdefault(r["arm"], {})[int(r["seed"])] = float(np.mean(r["test"]["bay"]["solved"]))
-    return out
+def success(done: dict) -> dict:
+    """{arm: {seed: bay test success}} of `coop.finished`'s results."""
+    return {arm: {seed: float(np.mean(r["test"]["bay"]["solved"])) for seed, r in by_seed.items()}
+            for arm, by_seed in done.items()}
 
 
 def reading(second: dict) -> str:
@@ -71,12 +66,11 @@ def table():
     """Where the seeds ran; each arm's seeds from the second start beside the first's, with
     second - first paired by seed (the secondary read); max0.5 - none from the second start
     and the rule's reading of it."""
-    second, first = success(RESULTS), success(coop.RESULTS / "bay")
+    done = coop.finished(RESULTS, ARMS)
+    second, first = success(done), success(coop.finished(coop.RESULTS / "bay", ARMS))
     if not all(arm in second for arm in ARMS):
         raise ValueError(f"no finished seed of both arms under {RESULTS.relative_to(ROOT)} yet")
-    print(coop.provenance_line({arm: {int(path.stem.rsplit("_s", 1)[1]): run_folder.read_json(path)
-                                      for path in sorted(RESULTS.glob(f"{arm}_s*.json"))}
-                                for arm in ARMS}) + "\n")
+    print(coop.provenance_line(done) + "\n")
     print("| arm | start | seeds | success per seed | mean | second − first, paired |\n"
           "|---|---|---|---|---|---|")
     for arm in ARMS:
