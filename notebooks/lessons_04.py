@@ -94,12 +94,29 @@ BAY_EPISODE = dict(policies={"α = 0 (none)": "results/coop/pilots/bay6_none_s10
 seed, start and instance stream; only the reward differs), on a test instance, PIBT beside"""
 
 
+def recorded_episode(grid, starts, goals, player) -> tuple:
+    """One instance played greedily by `player` (a network, or "pibt") for coop.STEPS: its
+    positions step by step (T+1, n, 2), solved, steps."""
+    import evaluate
+    from experiments import coop
+    r = evaluate.run_envs(evaluate.make_envs(grid[None], starts[None], goals[None], coop.STEPS),
+                          player, record=True)
+    return np.stack(r.positions)[:, 0], bool(r.solved[0]), int(r.steps[0])
+
+
+def episode_column(column, grid, goals, trail, frames, fontsize: int):
+    """One episode drawn down `column` (a column of axes), a frame per step of `frames`
+    (past its end, its last state), each labelled t = step."""
+    for ax, t in zip(column, frames):
+        env.render(env.GridEnv(grid, trail[min(t, len(trail) - 1)], goals), ax, title="")
+        ax.set_ylabel(f"t = {t}", rotation=0, ha="right", va="center", fontsize=fontsize)
+
+
 def bay_episodes(policies=None, split=BAY_EPISODE["split"], index=BAY_EPISODE["index"],
                  frames=BAY_EPISODE["frames"]):
     """One `bay` instance played greedily by each policy ({label: policy file}) and by PIBT:
     one row of frames each, at the steps `frames`. Returns (figure, {label: (solved, steps,
     agent 0's cells)})."""
-    import evaluate
     from experiments import coop, coop_maps
     from experiments.runner import small_map_policy
     maps, starts, goals = env.load_instances(coop_maps.split_path(split, "bay"))
@@ -110,16 +127,10 @@ def bay_episodes(policies=None, split=BAY_EPISODE["split"], index=BAY_EPISODE["i
                              figsize=(4.6 * len(players), 0.95 * len(frames) + 0.6))
     out = {}
     for column, (label, player) in zip(axes.T, players.items()):
-        envs = evaluate.make_envs(maps[index:index + 1], starts[index:index + 1],
-                                  goals[index:index + 1], coop.STEPS)
-        r = evaluate.run_envs(envs, player, record=True)
-        trail = np.stack(r.positions)[:, 0]                               # (T+1, n, 2)
-        out[label] = (bool(r.solved[0]), int(r.steps[0]), [tuple(map(int, p)) for p in trail[:, 0]])
-        ending = f"solved in {r.steps[0]} steps" if r.solved[0] else f"not solved in {coop.STEPS}"
-        for ax, t in zip(column, frames):
-            state = env.GridEnv(maps[index], trail[min(t, len(trail) - 1)], goals[index])
-            env.render(state, ax, title="")
-            ax.set_ylabel(f"t = {t}", rotation=0, ha="right", va="center", fontsize=9)
+        trail, solved, steps = recorded_episode(maps[index], starts[index], goals[index], player)
+        out[label] = (solved, steps, [tuple(map(int, p)) for p in trail[:, 0]])
+        ending = f"solved in {steps} steps" if solved else f"not solved in {coop.STEPS}"
+        episode_column(column, maps[index], goals[index], trail, frames, fontsize=9)
         column[0].set_title(f"{label}: {ending}", fontsize=10)
     fig.tight_layout()
     return fig, out
@@ -136,24 +147,18 @@ def transfer_episodes(policy=TRANSFER_EPISODE["policy"], index=TRANSFER_EPISODE[
     played greedily by one stored policy: a column per geometry, a row per step from t = 0
     until both episodes end (at most `steps`), a legend. Returns (figure, {geometry: (solved,
     steps)})."""
-    import evaluate
     from experiments import coop, coop_transfer
     from experiments.runner import small_map_policy
     net, runs = small_map_policy(ROOT / policy), {}
     for geometry in geometries:
-        maps, starts, goals = (x[index:index + 1] for x in
+        grid, starts, goals = (x[index] for x in
                                env.load_instances(coop_transfer.path("bay", geometry)))
-        r = evaluate.run_envs(evaluate.make_envs(maps, starts, goals, coop.STEPS), net,
-                              record=True)
-        runs[geometry] = (maps[0], goals[0], np.stack(r.positions)[:, 0], bool(r.solved[0]),
-                          int(r.steps[0]))
+        runs[geometry] = (grid, goals, *recorded_episode(grid, starts, goals, net))
     rows = min(steps, max(len(trail) for _, _, trail, _, _ in runs.values()))
     fig, axes = plt.subplots(rows, len(runs), squeeze=False,
                              figsize=(4.2 * len(runs), 0.62 * rows + 1.2))
     for column, (geometry, (grid, goals, trail, solved, length)) in zip(axes.T, runs.items()):
-        for t, ax in enumerate(column):
-            env.render(env.GridEnv(grid, trail[min(t, len(trail) - 1)], goals), ax, title="")
-            ax.set_ylabel(f"t = {t}", rotation=0, ha="right", va="center", fontsize=8)
+        episode_column(column, grid, goals, trail, range(rows), fontsize=8)
         column[0].set_title(f"{geometry}: " + (f"solved in {length} steps" if solved else
                                                f"not solved in {coop.STEPS}"), fontsize=10)
     colours = env.agent_colours(2)
